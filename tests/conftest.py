@@ -11,7 +11,7 @@ import pytest
 import yaml
 from scenario_overrides import apply_overrides
 
-from vampc.robot import RobotModel
+from vampc.model.robot import RobotModel
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TWO_LINK_URDF = REPO_ROOT / "robots" / "two_link" / "two_link.urdf"
@@ -55,7 +55,7 @@ def paper_data() -> dict[str, Any]:
 @pytest.fixture(scope="session")
 def paper_scenario():
     """The shipped two-link paper scenario (Section 5), loaded once."""
-    from vampc.scenario import load_scenario
+    from vampc.scenario.load import load_scenario
 
     return load_scenario(PAPER_SCENARIO)
 
@@ -63,7 +63,7 @@ def paper_scenario():
 @pytest.fixture(scope="session")
 def ur5_scenario():
     """The shipped UR5 table scenario, loaded once."""
-    from vampc.scenario import load_scenario
+    from vampc.scenario.load import load_scenario
 
     return load_scenario(UR5_SCENARIO)
 

@@ -11,11 +11,11 @@ from typing import Any
 
 import numpy as np
 
-from vampc.camera import CameraIntrinsics, PinholeCamera, PointFeatures
-from vampc.contact import ContactPlane, Environment
 from vampc.controllers.base import ControllerContext
-from vampc.references import DesiredPath, ForceCommand, PathPhase
-from vampc.robot import RobotModel
+from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.contact import ContactPlane, Environment
+from vampc.model.references import DesiredPath, ForceCommand, PathPhase
+from vampc.model.robot import RobotModel
 
 Q_START = np.array([np.pi / 3, -np.pi / 3])
 DIRECTION = np.array([1.0, 0.0, 0.0])

@@ -10,7 +10,6 @@ import paper_case
 import pytest
 from paper_case import paper_camera
 
-from vampc.camera import PointFeatures
 from vampc.controllers.admittance import (
     AdmittanceParams,
     VisualAdmittance,
@@ -20,8 +19,9 @@ from vampc.controllers.admittance import (
 )
 from vampc.controllers.base import ControllerContext, Observation
 from vampc.errors import ConfigError, ControllerError
-from vampc.references import DesiredPath, PathPhase
-from vampc.robot import RobotModel
+from vampc.model.camera import PointFeatures
+from vampc.model.references import DesiredPath, PathPhase
+from vampc.model.robot import RobotModel
 
 TWO_LINK_URDF = Path(__file__).resolve().parents[1] / "robots" / "two_link" / "two_link.urdf"
 # Elbow-down configuration with the tool at P1 = (1.5, 0.4) m, on the wall x = 1.5 m (NOTES.md).

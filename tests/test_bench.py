@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from vampc.bench import run_bench
-from vampc.cli import main
+from vampc.cli.bench import run_bench
+from vampc.cli.main import main
 from vampc.errors import ConfigError
 
 

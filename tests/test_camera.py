@@ -1,4 +1,4 @@
-"""Tests of vampc.camera: projection (Eq. 2), interaction matrix (Eq. 4), J_s (Eq. 5-6), Eq. 8."""
+"""Tests of vampc.model.camera: projection (Eq. 2), L_s (Eq. 4), J_s (Eq. 5-6), Eq. 8."""
 
 from __future__ import annotations
 
@@ -6,15 +6,15 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from vampc.camera import (
+from vampc.errors import CameraError, RobotModelError
+from vampc.model.camera import (
     CameraIntrinsics,
     PinholeCamera,
     PointFeatures,
     interaction_matrix_normalized,
     interaction_matrix_pixel,
 )
-from vampc.errors import CameraError, RobotModelError
-from vampc.robot import RobotModel
+from vampc.model.robot import RobotModel
 
 # The paper's camera (Section 5, NOTES.md): 10 mm x 100 px/mm, 1280 x 720, principal point (0, 0).
 PAPER_INTRINSICS = CameraIntrinsics.from_focal_length_mm(10.0, 100.0, 1280, 720, 0.0, 0.0)

@@ -8,10 +8,10 @@ import sys
 import numpy as np
 import pytest
 
-from vampc.camera import CameraIntrinsics, PinholeCamera, PointFeatures
-from vampc.casadi_model import CasadiPointFeatures, CasadiRobotModel
+from vampc.controllers.mpc.casadi_model import CasadiPointFeatures, CasadiRobotModel
 from vampc.errors import CameraError, RobotModelError
-from vampc.robot import RobotModel
+from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.robot import RobotModel
 
 TOL = 1e-9
 N_STATES = 5
@@ -214,7 +214,7 @@ def test_locked_joint_of_two_link(two_link: RobotModel):
 
 def test_import_vampc_does_not_import_casadi():
     code = (
-        "import sys, vampc, vampc.casadi_model; "
+        "import sys, vampc, vampc.controllers.mpc.casadi_model; "
         "assert 'casadi' not in sys.modules and 'adam' not in sys.modules"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

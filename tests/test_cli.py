@@ -11,10 +11,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-import vampc.simulator
-from vampc.cli import main
+import vampc.sim.loop
+from vampc.cli.main import main
 from vampc.errors import ConfigError
-from vampc.scenario import load_scenario
+from vampc.scenario.load import load_scenario
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 REQUIRED_METRICS = (
@@ -289,7 +289,7 @@ def _boom(*args: Any, **kwargs: Any) -> Any:
 def test_internal_error_exit_1_mentions_debug(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    monkeypatch.setattr(vampc.simulator, "simulate", _boom)
+    monkeypatch.setattr(vampc.sim.loop, "simulate", _boom)
     monkeypatch.delenv("VAMPC_DEBUG", raising=False)
     code = main(run_args(None, tmp_path / "out"))
     err = capsys.readouterr().err
@@ -310,7 +310,7 @@ def test_internal_error_exit_1_mentions_debug(
 def test_debug_shows_the_exception(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path, position: str | None, env: str | None
 ) -> None:
-    monkeypatch.setattr(vampc.simulator, "simulate", _boom)
+    monkeypatch.setattr(vampc.sim.loop, "simulate", _boom)
     if env is None:
         monkeypatch.delenv("VAMPC_DEBUG", raising=False)
     else:
@@ -335,7 +335,7 @@ def test_keyboard_interrupt(
     def interrupt(*args: Any, **kwargs: Any) -> Any:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(vampc.simulator, "simulate", interrupt)
+    monkeypatch.setattr(vampc.sim.loop, "simulate", interrupt)
     assert main(run_args(None, tmp_path / "out")) == 130
     assert capsys.readouterr().err.strip() == "vampc: interrupted"
 

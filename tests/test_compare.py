@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from vampc.cli import main
-from vampc.compare import PAPER_REPORTED, comparison_markdown, run
+from vampc.cli.compare import PAPER_REPORTED, comparison_markdown, run
+from vampc.cli.main import main
 from vampc.errors import ControllerError
 
 REQUIRED = ("convergence_time_s", "force_overshoot_N", "max_commanded_torque_Nm", "mpc_solve_ms")

@@ -1,4 +1,4 @@
-"""Tests of vampc.config: the scenario schema, its error messages, and docs/scenarios.md."""
+"""Tests of vampc.scenario.schema: the schema, its error messages, and docs/scenarios.md."""
 
 from __future__ import annotations
 
@@ -14,8 +14,10 @@ from typing import Any
 import pytest
 from scenario_overrides import DELETE, apply_overrides
 
-from vampc import config as config_module
-from vampc.config import (
+from vampc.errors import ConfigError
+from vampc.scenario import schema as config_module
+from vampc.scenario.load import load_scenario
+from vampc.scenario.schema import (
     CameraConfig,
     EyeToHandConfig,
     PhaseConfig,
@@ -26,8 +28,6 @@ from vampc.config import (
     parse_scenario_dict,
     schema_markdown,
 )
-from vampc.errors import ConfigError
-from vampc.scenario import load_scenario
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 FILE = "my_scenario.yaml"
@@ -314,13 +314,14 @@ def test_load_scenario_names_the_file(write_scenario, overrides: dict[str, Any],
 def test_schema_doc_is_up_to_date() -> None:
     doc = (REPO_ROOT / "docs" / "scenarios.md").read_text(encoding="utf-8")
     assert doc == schema_markdown(), (
-        "docs/scenarios.md is out of date: run `python -m vampc.config > docs/scenarios.md`"
+        "docs/scenarios.md is out of date: run "
+        "`python -m vampc.scenario.schema > docs/scenarios.md`"
     )
 
 
 def test_documented_generator_command_prints_the_schema() -> None:
     result = subprocess.run(
-        [sys.executable, "-m", "vampc.config"],
+        [sys.executable, "-m", "vampc.scenario.schema"],
         capture_output=True,
         text=True,
         check=True,

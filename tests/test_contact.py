@@ -1,4 +1,4 @@
-"""Tests of vampc.contact: unilateral spring-damper planes (Eq. 10, K_M = 0), force sensor."""
+"""Tests of vampc.model.contact: unilateral spring-damper planes (Eq. 10, K_M = 0), force sensor."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from vampc.contact import ContactPlane, Environment, ForceSensor
 from vampc.errors import ContactError
+from vampc.model.contact import ContactPlane, Environment, ForceSensor
 
 K_S = 10000.0  # N/m, Section 5.1
 K_D = 0.57  # Ns/m, Section 5.1

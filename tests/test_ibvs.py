@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vampc.camera import PointFeatures
+from vampc.analysis.metrics import compute_metrics, image_error_px
 from vampc.controllers.base import Observation, controller_names
 from vampc.controllers.ibvs import (
     IBVSController,
@@ -14,9 +14,9 @@ from vampc.controllers.ibvs import (
     limit_scaling,
 )
 from vampc.errors import ConfigError
-from vampc.metrics import compute_metrics, image_error_px
-from vampc.scenario import Scenario
-from vampc.simulator import Log, build_controller, simulate
+from vampc.model.camera import PointFeatures
+from vampc.scenario.load import Scenario
+from vampc.sim.loop import Log, build_controller, simulate
 
 P1_WORLD = np.array([1.5, 0.4, 0.0])
 

@@ -1,4 +1,4 @@
-"""Tests of vampc.metrics on hand-built logs with hand-computed values."""
+"""Tests of vampc.analysis.metrics on hand-built logs with hand-computed values."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from vampc.config import MetricsConfig
-from vampc.metrics import METRIC_DESCRIPTIONS, compute_metrics, image_error_px
-from vampc.references import ForceCommand
-from vampc.simulator import Log
+from vampc.analysis.metrics import METRIC_DESCRIPTIONS, compute_metrics, image_error_px
+from vampc.model.references import ForceCommand
+from vampc.scenario.schema import MetricsConfig
+from vampc.sim.loop import Log
 
 DT = 0.125  # exact in binary: t = 0, 0.125, ..., 5.0
 N = 41

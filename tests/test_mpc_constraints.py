@@ -17,10 +17,11 @@ from vampc.controllers.mpc.constraints import (
     families,
     row_violation,
 )
-from vampc.controllers.mpc.prediction import Predictor, force_substep_schedule
-from vampc.controllers.mpc.sqp import MPCProgramme, MPCStage
+from vampc.controllers.mpc.prediction import Predictor
+from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
+from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.errors import ControllerError
-from vampc.robot import RobotModel
+from vampc.model.robot import RobotModel
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from vampc.controllers.base import CONTROLLERS, ControllerContext, Observation, 
 from vampc.controllers.mpc.controller import ClassicalMPC, MPCControllerParams, ProposedMPC
 from vampc.controllers.torque_generator import TorqueGenerator
 from vampc.errors import ConfigError, ControllerError
-from vampc.robot import RobotModel
+from vampc.model.robot import RobotModel
 
 Q_P1_NEAR = np.array([0.74, -1.08])  # tip about 1 cm in front of the wall, near P1
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "two_link_paper.yaml"
@@ -153,8 +153,8 @@ def test_torque_generator_is_eq_24_solved_for_t(two_link: RobotModel) -> None:
 
 @pytest.mark.skipif(not SCENARIO.is_file(), reason="scenario not available")
 def test_short_closed_loop_on_the_paper_scenario() -> None:
-    from vampc.scenario import load_scenario
-    from vampc.simulator import build_controller, simulate
+    from vampc.scenario.load import load_scenario
+    from vampc.sim.loop import build_controller, simulate
 
     scenario = load_scenario(SCENARIO)
     for name in ("proposed", "classical"):

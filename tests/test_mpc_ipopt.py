@@ -15,21 +15,21 @@ import numpy as np
 import pytest
 from paper_case import DIRECTION, paper_context, paper_features, paper_wall
 
-from vampc.camera import CameraIntrinsics, PinholeCamera, PointFeatures
-from vampc.contact import ContactPlane, Environment
 from vampc.controllers.base import ControllerContext
 from vampc.controllers.mpc.ipopt import IpoptSolver
-from vampc.controllers.mpc.sqp import (
+from vampc.controllers.mpc.problem import (
     CONSTRAINT_FAMILIES,
     MPCProgramme,
     MPCSolution,
     MPCSolver,
     MPCStage,
-    SQPSolver,
 )
+from vampc.controllers.mpc.sqp import SQPSolver
 from vampc.errors import SolverError
-from vampc.references import DesiredPath, PathPhase
-from vampc.robot import RobotModel
+from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.contact import ContactPlane, Environment
+from vampc.model.references import DesiredPath, PathPhase
+from vampc.model.robot import RobotModel
 
 COST_RTOL = 1e-4
 DIRECTION_X = DIRECTION

@@ -7,19 +7,18 @@ import pytest
 from paper_case import DIRECTION, Q_START, paper_features, paper_wall
 from ur5_case import ur5_eye_to_hand_features
 
-from vampc.camera import CameraIntrinsics, PinholeCamera, PointFeatures
-from vampc.contact import Environment
 from vampc.controllers.mpc.prediction import (
     BatchedFeatures,
     PredictionMatrices,
     Predictor,
     find_contact_plane,
-    force_substep_schedule,
-    force_substep_upper,
 )
-from vampc.controllers.mpc.sqp import MPCProgramme, MPCStage
+from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
+from vampc.controllers.mpc.substeps import force_substep_schedule, force_substep_upper
 from vampc.errors import ControllerError
-from vampc.robot import RobotModel
+from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.contact import Environment
+from vampc.model.robot import RobotModel
 
 Q_P1 = np.array([0.7293, -1.0687])  # tip at P1 = (1.5, 0.4) m, on the wall (NOTES.md)
 MPC_TIMES_S = (0.02, 0.04, 0.06, 0.08)  # the controller's MPC times inside the first interval

@@ -9,20 +9,14 @@ from proxsuite import proxqp
 from scipy.optimize import minimize
 from ur5_case import ur5_eye_to_hand_features
 
-from vampc.camera import PointFeatures
-from vampc.contact import ContactPlane, Environment
 from vampc.controllers.base import ControllerContext
+from vampc.controllers.mpc.problem import MPCProgramme, MPCSolver, MPCStage, SQPSettings, shift_plan
 from vampc.controllers.mpc.qp import ProxQPSolver, QPProblem, SoftQP
-from vampc.controllers.mpc.sqp import (
-    MPCProgramme,
-    MPCSolver,
-    MPCStage,
-    SQPSettings,
-    SQPSolver,
-    shift_plan,
-)
+from vampc.controllers.mpc.sqp import SQPSolver
 from vampc.errors import ControllerError, SolverError
-from vampc.robot import RobotModel
+from vampc.model.camera import PointFeatures
+from vampc.model.contact import ContactPlane, Environment
+from vampc.model.robot import RobotModel
 
 
 def make_context(robot: RobotModel, features: PointFeatures, **overrides) -> ControllerContext:

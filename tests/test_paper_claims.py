@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import pytest
 
-from vampc.metrics import compute_metrics
-from vampc.scenario import Scenario
-from vampc.simulator import Log, simulate
+from vampc.analysis.metrics import compute_metrics
+from vampc.scenario.load import Scenario
+from vampc.sim.loop import Log, simulate
 
 DELTA_F_N = 0.5  # force_tolerance_N of the paper scenario
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
+from vampc.analysis.plots import FIGURE_NAMES, write_comparison_figures, write_run_figures
 from vampc.errors import ConfigError
-from vampc.plots import FIGURE_NAMES, write_comparison_figures, write_run_figures
-from vampc.scenario import SCENARIO_DIR, load_scenario
-from vampc.simulator import Log, simulate
+from vampc.scenario.load import SCENARIO_DIR, load_scenario
+from vampc.sim.loop import Log, simulate
 
 
 @pytest.fixture(scope="module")

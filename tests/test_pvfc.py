@@ -132,9 +132,9 @@ def test_params_validation(ctx: ControllerContext, values: dict, match: str) -> 
 
 def test_closed_loop_two_link_paper() -> None:
     """Section 5 with Controller 3: converges, reaches 10 N, stays within +-20 N m (~2 s)."""
-    scenario_mod = pytest.importorskip("vampc.scenario")
-    simulator = pytest.importorskip("vampc.simulator")
-    metrics = pytest.importorskip("vampc.metrics")
+    scenario_mod = pytest.importorskip("vampc.scenario.load")
+    simulator = pytest.importorskip("vampc.sim.loop")
+    metrics = pytest.importorskip("vampc.analysis.metrics")
     path = Path(__file__).resolve().parents[1] / "scenarios" / "two_link_paper.yaml"
     scenario = scenario_mod.load_scenario(path)
     log = simulator.simulate(scenario, simulator.build_controller(scenario, "pvfc"))

@@ -1,4 +1,4 @@
-"""Tests of vampc.references: the desired path (Eq. 31) and the force command (Section 5.1)."""
+"""Tests of vampc.model.references: the desired path (Eq. 31), the force command (Section 5.1)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vampc.errors import ConfigError
-from vampc.references import DesiredPath, ForceCommand, PathPhase
+from vampc.model.references import DesiredPath, ForceCommand, PathPhase
 
 P1 = (1.5, 0.4, 0.0)
 P2_EQ31 = (1.5, 0.435, 0.0)  # end of Eq. 31 at t = 5 s (the text's P2 = 0.365 contradicts it)

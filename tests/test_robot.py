@@ -1,4 +1,4 @@
-"""Tests of vampc.robot: the two-link arm against Eq. 29, and kinematics by finite differences."""
+"""Tests of vampc.model.robot: the two-link arm against Eq. 29, kinematics by finite differences."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pinocchio as pin
 import pytest
 
 from vampc.errors import RobotModelError
-from vampc.robot import JointLimits, RobotModel, example_robot_data_urdf
+from vampc.model.robot import JointLimits, RobotModel, example_robot_data_urdf
 
 TWO_LINK_URDF = Path(__file__).resolve().parents[1] / "robots" / "two_link" / "two_link.urdf"
 

@@ -1,4 +1,4 @@
-"""Tests of vampc.scenario: loading the shipped scenarios, the paper's numbers, s_d, bad inputs."""
+"""Tests of vampc.scenario.load: the shipped scenarios, the paper's numbers, s_d, bad inputs."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from vampc.errors import ConfigError
-from vampc.scenario import (
+from vampc.scenario.load import (
     Scenario,
     default_scenario_path,
     load_scenario,

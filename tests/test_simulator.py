@@ -1,4 +1,4 @@
-"""Tests of vampc.simulator: determinism, multi-rate sensors, saturation, divergence, the log."""
+"""Tests of vampc.sim.loop: determinism, multi-rate sensors, saturation, divergence, the log."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import yaml
 
+from vampc.analysis.metrics import compute_metrics
 from vampc.controllers.base import (
     CONTROLLERS,
     Controller,
@@ -20,9 +21,8 @@ from vampc.controllers.base import (
     Observation,
 )
 from vampc.errors import ConfigError, ControllerError, SimulationError, VampcError
-from vampc.metrics import compute_metrics
-from vampc.scenario import Scenario, load_scenario
-from vampc.simulator import Log, build_controller, controller_context, simulate
+from vampc.scenario.load import Scenario, load_scenario
+from vampc.sim.loop import Log, build_controller, controller_context, simulate
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TWO_LINK_URDF = REPO_ROOT / "robots" / "two_link" / "two_link.urdf"

@@ -39,8 +39,8 @@ needs_chromium = pytest.mark.skipif(chromium_path() is None, reason=chromium_mis
 
 def _write_run_dir(out: Path, scenario_name: str, duration_s: float) -> tuple[Path, Any, Any]:
     """Simulate a shipped scenario briefly and write a run folder like `vampc run` does."""
-    from vampc.scenario import load_scenario
-    from vampc.simulator import simulate
+    from vampc.scenario.load import load_scenario
+    from vampc.sim.loop import simulate
 
     source = SCENARIO_DIR / f"{scenario_name}.yaml"
     scenario = load_scenario(source)
@@ -78,7 +78,7 @@ def shots(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _view_parser() -> argparse.ArgumentParser:
-    from vampc.viz.cli import add_run_options, register_cli
+    from vampc.cli.view import add_run_options, register_cli
 
     parser = argparse.ArgumentParser(prog="vampc")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -115,8 +115,8 @@ def _commands(html: str) -> list[dict[str, Any]]:
 
 def test_import_vampc_does_not_import_meshcat() -> None:
     code = (
-        "import sys, vampc, vampc.cli, vampc.viz, vampc.viz.cli\n"
-        "parser = vampc.cli.build_parser()\n"
+        "import sys, vampc, vampc.cli.main, vampc.viz, vampc.cli.view\n"
+        "parser = vampc.cli.main.build_parser()\n"
         "bad = sorted(m for m in sys.modules if m == 'meshcat' or m.startswith('meshcat.')"
         " or m == 'vampc.viz.meshcat')\n"
         "assert not bad, bad\n"
@@ -126,7 +126,7 @@ def test_import_vampc_does_not_import_meshcat() -> None:
 
 
 def test_handle_run_options_without_flags_is_a_no_op() -> None:
-    from vampc.viz.cli import handle_run_options
+    from vampc.cli.view import handle_run_options
 
     args = argparse.Namespace(viz=False, html=None)
     handle_run_options(args, scenario=None, log=None)  # touches neither
@@ -195,11 +195,13 @@ def test_load_run_errors(two_link_run: tuple[Path, Any, Any], tmp_path: Path) ->
 
 
 def test_vampc_view_exit_code_2_on_a_bad_run_dir(tmp_path: Path, capsys: Any) -> None:
-    from vampc.cli import build_parser, main
+    from vampc.cli.main import build_parser, main
 
     commands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     if "view" not in commands.choices:
-        pytest.skip("`vampc view` is not wired into vampc.cli yet (vampc.viz.cli.register_cli)")
+        pytest.skip(
+            "`vampc view` is not wired into vampc.cli.main yet (vampc.cli.view.register_cli)"
+        )
     assert main(["view", str(tmp_path), "--no-open"]) == 2
     err = capsys.readouterr().err
     assert "no trajectory.csv" in err and str(tmp_path) in err
@@ -240,7 +242,7 @@ def test_eye_in_hand_camera_moves_with_its_mount(tmp_path: Path) -> None:
 
     import umsgpack
 
-    from vampc.scenario import load_scenario
+    from vampc.scenario.load import load_scenario
     from vampc.viz import ReplayData, build_replay, offline_visualizer
 
     data = yaml.safe_load((SCENARIO_DIR / "ur5_table.yaml").read_text(encoding="utf-8"))
@@ -292,7 +294,7 @@ def test_vampc_view_html(two_link_run: tuple[Path, Any, Any], tmp_path: Path, ca
 
 
 def test_run_html_option(two_link_run: tuple[Path, Any, Any], tmp_path: Path) -> None:
-    from vampc.viz.cli import handle_run_options
+    from vampc.cli.view import handle_run_options
 
     _, scenario, log = two_link_run
     out = tmp_path / "run.html"
@@ -384,7 +386,7 @@ def test_vampc_view_serves(
 def test_run_viz_streams_then_replays_in_the_same_server(
     two_link_run: tuple[Path, Any, Any], no_blocking: dict[str, list[str]], capsys: Any
 ) -> None:
-    from vampc.viz.cli import handle_run_options, start_run_viewer
+    from vampc.cli.view import handle_run_options, start_run_viewer
 
     _, scenario, log = two_link_run
     args = _view_parser().parse_args(["run", "--viz"])
@@ -410,7 +412,7 @@ def test_vampc_view_serves_until_interrupted(
 
     code = (
         "import argparse, sys\n"
-        "from vampc.viz.cli import register_cli\n"
+        "from vampc.cli.view import register_cli\n"
         "parser = argparse.ArgumentParser(prog='vampc')\n"
         "register_cli(parser.add_subparsers(dest='command'))\n"
         "args = parser.parse_args(sys.argv[1:])\n"

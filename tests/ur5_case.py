@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vampc.camera import CameraIntrinsics, PinholeCamera, PointFeatures
-from vampc.robot import RobotModel
+from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.robot import RobotModel
 
 
 def ur5_eye_to_hand_features(robot: RobotModel) -> PointFeatures:

@@ -25,8 +25,7 @@ from vampc.errors import (
 )
 
 if TYPE_CHECKING:
-    from vampc.camera import CameraIntrinsics, PinholeCamera, PointFeatures
-    from vampc.contact import ContactPlane, Environment, ForceSensor
+    from vampc.analysis.metrics import compute_metrics
     from vampc.controllers.base import (
         Controller,
         ControllerContext,
@@ -36,22 +35,24 @@ if TYPE_CHECKING:
         make_controller,
         register_controller,
     )
-    from vampc.metrics import compute_metrics
-    from vampc.references import DesiredPath, ForceCommand, PathPhase
-    from vampc.robot import JointLimits, RobotModel
-    from vampc.scenario import Scenario, load_scenario
-    from vampc.simulator import Log, build_controller, simulate
+    from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+    from vampc.model.contact import ContactPlane, Environment, ForceSensor
+    from vampc.model.references import DesiredPath, ForceCommand, PathPhase
+    from vampc.model.robot import JointLimits, RobotModel
+    from vampc.scenario.load import Scenario, load_scenario
+    from vampc.sim.log import Log
+    from vampc.sim.loop import build_controller, simulate
 
 __version__ = "0.1.0"
 
 #: Public name -> module that defines it (imported on first access).
 _LAZY: dict[str, str] = {
-    "CameraIntrinsics": "vampc.camera",
-    "PinholeCamera": "vampc.camera",
-    "PointFeatures": "vampc.camera",
-    "ContactPlane": "vampc.contact",
-    "Environment": "vampc.contact",
-    "ForceSensor": "vampc.contact",
+    "CameraIntrinsics": "vampc.model.camera",
+    "PinholeCamera": "vampc.model.camera",
+    "PointFeatures": "vampc.model.camera",
+    "ContactPlane": "vampc.model.contact",
+    "Environment": "vampc.model.contact",
+    "ForceSensor": "vampc.model.contact",
     "ControlOutput": "vampc.controllers.base",
     "Controller": "vampc.controllers.base",
     "ControllerContext": "vampc.controllers.base",
@@ -59,17 +60,17 @@ _LAZY: dict[str, str] = {
     "controller_names": "vampc.controllers.base",
     "make_controller": "vampc.controllers.base",
     "register_controller": "vampc.controllers.base",
-    "compute_metrics": "vampc.metrics",
-    "DesiredPath": "vampc.references",
-    "ForceCommand": "vampc.references",
-    "PathPhase": "vampc.references",
-    "JointLimits": "vampc.robot",
-    "RobotModel": "vampc.robot",
-    "Scenario": "vampc.scenario",
-    "load_scenario": "vampc.scenario",
-    "Log": "vampc.simulator",
-    "build_controller": "vampc.simulator",
-    "simulate": "vampc.simulator",
+    "compute_metrics": "vampc.analysis.metrics",
+    "DesiredPath": "vampc.model.references",
+    "ForceCommand": "vampc.model.references",
+    "PathPhase": "vampc.model.references",
+    "JointLimits": "vampc.model.robot",
+    "RobotModel": "vampc.model.robot",
+    "Scenario": "vampc.scenario.load",
+    "load_scenario": "vampc.scenario.load",
+    "Log": "vampc.sim.log",
+    "build_controller": "vampc.sim.loop",
+    "simulate": "vampc.sim.loop",
 }
 
 __all__ = [

@@ -44,8 +44,8 @@ from vampc.controllers.base import ControllerContext, FloatArray, Observation
 from vampc.errors import ConfigError, ControllerError
 
 if TYPE_CHECKING:
-    from vampc.camera import PointFeatures
-    from vampc.robot import RobotModel
+    from vampc.model.camera import PointFeatures
+    from vampc.model.robot import RobotModel
 
 __all__ = [
     "AdmittanceMatrices",

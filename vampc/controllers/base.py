@@ -21,10 +21,10 @@ from numpy.typing import NDArray
 from vampc.errors import ConfigError, ControllerError
 
 if TYPE_CHECKING:
-    from vampc.camera import PointFeatures
-    from vampc.contact import Environment
-    from vampc.references import DesiredPath, ForceCommand
-    from vampc.robot import RobotModel
+    from vampc.model.camera import PointFeatures
+    from vampc.model.contact import Environment
+    from vampc.model.references import DesiredPath, ForceCommand
+    from vampc.model.robot import RobotModel
 
 __all__ = [
     "CONTROLLERS",

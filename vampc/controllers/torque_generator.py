@@ -25,7 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from vampc.errors import ControllerError
 
 if TYPE_CHECKING:
-    from vampc.robot import RobotModel
+    from vampc.model.robot import RobotModel
 
 __all__ = ["TorqueCommand", "TorqueGenerator"]
 

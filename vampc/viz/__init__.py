@@ -1,6 +1,6 @@
 """Visualisation of runs in Meshcat: a replay (live server or static HTML) of a finished run.
 
-Importing :mod:`vampc.viz` (or :mod:`vampc.viz.cli`) does **not** import meshcat nor start a
+Importing :mod:`vampc.viz` (or :mod:`vampc.cli.view`) does **not** import meshcat nor start a
 server: the names below that need meshcat are loaded from :mod:`vampc.viz.meshcat` on first
 access. The scene shows the robot (its URDF visuals), the camera as a frustum, the contact planes,
 the feature points, the desired and reference features back-projected to 3-D, the desired and

@@ -73,7 +73,7 @@ with warnings.catch_warnings():  # meshcat's server module imports a deprecated 
 from vampc.viz import RunDirError, ViewerError
 
 if TYPE_CHECKING:
-    from vampc.scenario import Scenario
+    from vampc.scenario.load import Scenario
 
 __all__ = [
     "DEFAULT_FPS",
@@ -153,7 +153,7 @@ class ReplayData:
 
     @classmethod
     def from_log(cls, log: Any) -> ReplayData:
-        """Take the replayed columns of a :class:`vampc.simulator.Log`."""
+        """Take the replayed columns of a :class:`vampc.sim.loop.Log`."""
         return cls(
             t_s=np.asarray(log.t_s, dtype=float),
             q=np.asarray(log.q, dtype=float),
@@ -330,7 +330,7 @@ def load_run(
             fit each other.
         ConfigError: If the scenario file is invalid.
     """
-    from vampc.scenario import load_scenario
+    from vampc.scenario.load import load_scenario
 
     folder = Path(run_dir)
     if not folder.is_dir():

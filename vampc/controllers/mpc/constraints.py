@@ -30,13 +30,14 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from vampc.controllers.mpc.prediction import force_substep_schedule, force_substep_upper
+from vampc.controllers.mpc.substeps import force_substep_schedule, force_substep_upper
 from vampc.errors import ControllerError
 
 if TYPE_CHECKING:
     from vampc.controllers.base import ControllerContext
-    from vampc.controllers.mpc.prediction import ForceSubsteps, Linearisation, PredictionMatrices
-    from vampc.controllers.mpc.sqp import MPCProgramme, MPCStage
+    from vampc.controllers.mpc.prediction import Linearisation, PredictionMatrices
+    from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
+    from vampc.controllers.mpc.substeps import ForceSubsteps
 
 __all__ = [
     "AccelerationBox",

@@ -39,14 +39,8 @@ from vampc.controllers.base import (
     Observation,
     register_controller,
 )
-from vampc.controllers.mpc.sqp import (
-    MPCProgramme,
-    MPCSolution,
-    MPCSolver,
-    MPCStage,
-    force_substep_schedule,
-    shift_plan,
-)
+from vampc.controllers.mpc.problem import MPCProgramme, MPCSolution, MPCSolver, MPCStage, shift_plan
+from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.controllers.torque_generator import TorqueGenerator
 from vampc.errors import ConfigError
 

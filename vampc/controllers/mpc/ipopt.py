@@ -2,7 +2,8 @@
 
 :class:`IpoptSolver` solves exactly the nonlinear programme that the ProxSuite SQP
 (``vampc/controllers/mpc/sqp.py``) solves, with the prediction written out in CasADi
-(``vampc/casadi_model.py``: the robot's dynamics and the camera features from the same URDF):
+(``vampc/controllers/mpc/casadi_model.py``: the robot's dynamics and the camera features from
+the same URDF):
 
 - decision variables ``x = (U, slacks)``: ``U = (u_0, ..., u_{N_c-1})`` joint accelerations
   (rad/s^2, ``u_i = u_{N_c-1}`` for ``i >= N_c``) and one non-negative slack per soft row (a
@@ -24,7 +25,7 @@ The ``nlpsol('ipopt')`` is built once, in the constructor: the measured state, t
 direction, the initial penetration and the feature references are its parameters ``p``; the
 per-step and per-sub-step force bounds are its constraint bounds. Each solve warm-starts the
 primal point and the multipliers from the previous solution. CasADi is imported lazily (only
-this module and ``vampc/casadi_model.py`` import it).
+this module and ``vampc/controllers/mpc/casadi_model.py`` import it).
 """
 
 from __future__ import annotations
@@ -38,18 +39,15 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from vampc.controllers.mpc.prediction import (
-    find_contact_plane,
-    force_substep_schedule,
-    force_substep_upper,
-)
-from vampc.controllers.mpc.sqp import (
+from vampc.controllers.mpc.prediction import find_contact_plane
+from vampc.controllers.mpc.problem import (
     CONSTRAINT_FAMILIES,
     MPCEvaluation,
     MPCProgramme,
     MPCSolution,
     MPCStage,
 )
+from vampc.controllers.mpc.substeps import force_substep_schedule, force_substep_upper
 from vampc.errors import ControllerError, SolverError
 
 if TYPE_CHECKING:
@@ -125,7 +123,7 @@ class IpoptSolver:
     ) -> None:
         import casadi as cs
 
-        from vampc.casadi_model import CasadiPointFeatures, CasadiRobotModel
+        from vampc.controllers.mpc.casadi_model import CasadiPointFeatures, CasadiRobotModel
 
         self.context = context
         self.programme = programme

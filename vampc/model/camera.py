@@ -31,7 +31,7 @@ from vampc._validation import finite_float
 from vampc.errors import CameraError
 
 if TYPE_CHECKING:
-    from vampc.robot import RobotModel
+    from vampc.model.robot import RobotModel
 
 __all__ = [
     "WORLD_FRAME",
@@ -514,7 +514,7 @@ class PointFeatures:
 
     Args:
         camera: The camera.
-        robot: The robot (a :class:`vampc.robot.RobotModel`).
+        robot: The robot (a :class:`vampc.model.robot.RobotModel`).
         points: Point coordinates (k, 3) (or one point (3,)) in ``frame``, m.
         frame: Robot frame name or id, or ``"world"``.
 

@@ -111,23 +111,23 @@ def summary_table(metrics: dict[str, Any]) -> str:
 
 def write_run(log: Any, scenario: Any, out: Path, *, plots: bool = True) -> dict[str, Any]:
     """Write ``trajectory.csv``, ``metrics.json`` (and figures) of a run into ``out``."""
-    from vampc.metrics import compute_metrics
+    from vampc.analysis.metrics import compute_metrics
 
     metrics = compute_metrics(log, scenario)
     log.write_csv(out / "trajectory.csv")
     (out / "scenario.yaml").write_text(scenario.to_yaml(), encoding="utf-8")
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     if plots:
-        from vampc.plots import write_run_figures
+        from vampc.analysis.plots import write_run_figures
 
         write_run_figures(log, scenario, out)
     return metrics
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from vampc.scenario import load_scenario
-    from vampc.simulator import build_controller, simulate
-    from vampc.viz.cli import handle_run_options, start_run_viewer
+    from vampc.cli.view import handle_run_options, start_run_viewer
+    from vampc.scenario.load import load_scenario
+    from vampc.sim.loop import build_controller, simulate
 
     scenario = load_scenario(args.scenario)
     controller = build_controller(scenario, args.controller)
@@ -151,7 +151,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_scenarios(args: argparse.Namespace) -> int:
     import yaml
 
-    from vampc.scenario import shipped_scenarios
+    from vampc.scenario.load import shipped_scenarios
 
     for path in shipped_scenarios():
         try:
@@ -195,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="controller name (default: the scenario's controller.name)",
     )
-    from vampc.viz import cli as viz_cli  # no meshcat import until --viz/--html is used
+    from vampc.cli import view as viz_cli  # no meshcat import until --viz/--html is used
 
     viz_cli.add_run_options(run)
     run.set_defaults(func=_cmd_run)
@@ -204,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     scen.add_argument("--paths", action="store_true", help="also print each file's path")
     scen.set_defaults(func=_cmd_scenarios)
 
-    from vampc import bench, compare
+    from vampc.cli import bench, compare
 
     compare.register_cli(sub)
     bench.register_cli(sub)

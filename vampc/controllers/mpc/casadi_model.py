@@ -3,8 +3,8 @@
 The IPOPT reference solver of the MPC (``vampc/controllers/mpc/ipopt.py``, docs/mpc.md) needs the
 robot's dynamics and the feature model as symbolic CasADi expressions of ``q``, so that IPOPT gets
 exact first and second derivatives. This module builds them with adam
-(``adam.casadi.KinDynComputations``) from the URDF that :class:`vampc.robot.RobotModel` reads, and
-mirrors RobotModel's conventions:
+(``adam.casadi.KinDynComputations``) from the URDF that :class:`vampc.model.robot.RobotModel`
+reads, and mirrors RobotModel's conventions:
 
 - fixed base: adam's floating-base quantities are evaluated at the identity base transform and
   zero base velocity, and the joint blocks of its ``(6 + n)`` matrices are kept;
@@ -42,14 +42,14 @@ from vampc.errors import CameraError, RobotModelError
 if TYPE_CHECKING:
     import casadi as cs
 
-    from vampc.camera import PointFeatures
-    from vampc.robot import RobotModel
+    from vampc.model.camera import PointFeatures
+    from vampc.model.robot import RobotModel
 
 __all__ = ["WORLD_FRAME", "CasadiPointFeatures", "CasadiRobotModel"]
 
 FloatArray = npt.NDArray[np.float64]
 
-#: Frame name read as "fixed in the world" (as in :mod:`vampc.camera`).
+#: Frame name read as "fixed in the world" (as in :mod:`vampc.model.camera`).
 WORLD_FRAME = "world"
 #: Pinocchio's name of the world frame (the root of every model).
 _UNIVERSE = "universe"
@@ -146,7 +146,7 @@ def _lock_joints(root: ET.Element, locked_q: Mapping[str, float], source: Path) 
 class CasadiRobotModel:
     """CasADi functions of a fixed-base robot's kinematics and dynamics (Eq. 1, Eq. 29), via adam.
 
-    Build it from the same URDF, joints and gravity as the :class:`~vampc.robot.RobotModel` it
+    Build it from the same URDF, joints and gravity as the :class:`~vampc.model.robot.RobotModel` it
     mirrors (:meth:`from_robot_model` does that). All functions take ``q`` (rad, or m for
     prismatic joints) and ``dq`` (rad/s) as ``(n, 1)`` CasADi arguments.
 
@@ -302,7 +302,7 @@ class CasadiRobotModel:
     def from_robot_model(
         cls, robot: RobotModel, *, locked_q: Mapping[str, float] | None = None
     ) -> CasadiRobotModel:
-        """Mirror a :class:`~vampc.robot.RobotModel`: same URDF, joints, gravity and ee frame.
+        """Mirror a :class:`~vampc.model.robot.RobotModel`: same URDF, joints, gravity and ee frame.
 
         Args:
             robot: The Pinocchio robot model (built from a URDF file).
@@ -462,7 +462,7 @@ def _transform(value: npt.ArrayLike, name: str) -> FloatArray:
 class CasadiPointFeatures:
     """CasADi pixel features of k points seen by a pinhole camera (Eq. 2), ``q -> s``.
 
-    Mirrors :class:`vampc.camera.PointFeatures`: the points are fixed in a robot frame (the
+    Mirrors :class:`vampc.model.camera.PointFeatures`: the points are fixed in a robot frame (the
     paper's case, seen by a fixed camera) or in the world (``frame="world"``, for an eye-in-hand
     camera); the camera is fixed (``transform_camera_to_world``) or carried by a robot frame
     (``mount_frame`` + ``transform_camera_to_frame``). With the camera pose ``(R, t)`` in the
@@ -557,7 +557,7 @@ class CasadiPointFeatures:
     def from_point_features(
         cls, features: PointFeatures, robot: CasadiRobotModel
     ) -> CasadiPointFeatures:
-        """Mirror a :class:`vampc.camera.PointFeatures` (same camera, points and frame).
+        """Mirror a :class:`vampc.model.camera.PointFeatures` (same camera, points and frame).
 
         Args:
             features: The Pinocchio-based feature model.

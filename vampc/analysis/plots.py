@@ -1,6 +1,6 @@
 """Figures of a run and of a comparison of runs (the paper's Figures 4-6, Section 5.2).
 
-Five figures, read from the :class:`~vampc.simulator.Log` only (and the scenario for tolerances,
+Five figures, read from the :class:`~vampc.sim.loop.Log` only (and the scenario for tolerances,
 contact planes and controller parameters):
 
 ``image_trajectory``
@@ -43,8 +43,8 @@ from matplotlib.transforms import blended_transform_factory
 from vampc.errors import ConfigError
 
 if TYPE_CHECKING:
-    from vampc.scenario import Scenario
-    from vampc.simulator import Log
+    from vampc.scenario.load import Scenario
+    from vampc.sim.log import Log
 
 __all__ = [
     "DEFAULT_FORCE_TOLERANCE_N",
@@ -435,7 +435,7 @@ def _image_bounds(log: Log) -> tuple[tuple[float, float], tuple[float, float]]:
 
 
 def _convergence_time(log: Log, scenario: Scenario) -> float | None:
-    from vampc.metrics import compute_metrics
+    from vampc.analysis.metrics import compute_metrics
 
     value = compute_metrics(log, scenario).get("convergence_time_s")
     return None if value is None else float(value)

@@ -138,8 +138,8 @@ def run_bench(
     """
     from vampc.controllers.mpc.controller import MPCController, make_solver
     from vampc.errors import ConfigError
-    from vampc.scenario import load_scenario
-    from vampc.simulator import build_controller, controller_context, simulate
+    from vampc.scenario.load import load_scenario
+    from vampc.sim.loop import build_controller, controller_context, simulate
 
     if repeats < 1:
         raise ConfigError(f"--repeats must be >= 1, got {repeats}")
@@ -228,7 +228,7 @@ def _check_targets(name: str, result: dict[str, Any]) -> dict[str, Any]:
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    from vampc.cli import prepare_output_dir
+    from vampc.cli.main import prepare_output_dir
 
     out = prepare_output_dir(args.out or Path("runs") / "bench")
     result = run_bench(
@@ -283,7 +283,7 @@ def register_cli(subparsers: Any) -> None:
         "linearisation included) with ProxSuite and with IPOPT on the same sequence of states "
         "from the reference run, and the whole closed loop. Writes DIR/bench.json.",
     )
-    from vampc.cli import add_common_arguments
+    from vampc.cli.main import add_common_arguments
 
     add_common_arguments(
         p,

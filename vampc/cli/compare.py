@@ -103,9 +103,9 @@ def run(
     Returns:
         The metrics per controller name.
     """
-    from vampc.cli import prepare_output_dir, write_run
-    from vampc.scenario import load_scenario
-    from vampc.simulator import build_controller, simulate
+    from vampc.cli.main import prepare_output_dir, write_run
+    from vampc.scenario.load import load_scenario
+    from vampc.sim.loop import build_controller, simulate
 
     scenario = load_scenario(scenario_path)
     built = [build_controller(scenario, name) for name in controllers]  # fail fast on bad names
@@ -125,7 +125,7 @@ def run(
         comparison_markdown(scenario.name, metrics), encoding="utf-8"
     )
     if plots:
-        from vampc.plots import write_comparison_figures
+        from vampc.analysis.plots import write_comparison_figures
 
         write_comparison_figures(logs, scenario, out)
     return metrics
@@ -161,7 +161,7 @@ def register_cli(subparsers: Any) -> None:
         "scenario. Writes DIR/comparison.json, DIR/comparison.md, one sub-folder per "
         "controller with its run files, and comparison figures.",
     )
-    from vampc.cli import add_common_arguments
+    from vampc.cli.main import add_common_arguments
 
     add_common_arguments(p, out_default="runs/compare")
     p.add_argument(

@@ -19,12 +19,12 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from vampc.camera import CameraIntrinsics, PinholeCamera, PointFeatures
-from vampc.config import ScenarioConfig, parse_scenario_dict
-from vampc.contact import ContactPlane, Environment, ForceSensor
 from vampc.errors import ConfigError, RobotModelError, VampcError
-from vampc.references import DesiredPath, ForceCommand, PathPhase
-from vampc.robot import RobotModel
+from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.contact import ContactPlane, Environment, ForceSensor
+from vampc.model.references import DesiredPath, ForceCommand, PathPhase
+from vampc.model.robot import RobotModel
+from vampc.scenario.schema import ScenarioConfig, parse_scenario_dict
 
 __all__ = [
     "SCENARIO_DIR",
@@ -37,8 +37,8 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
-_PACKAGED_SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
+_PACKAGED_SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 
 
 def _scenario_dir() -> Path:

@@ -1,6 +1,6 @@
 """Command-line parts of the Meshcat viewer: ``vampc view`` and ``vampc run --viz / --html``.
 
-``vampc.cli`` wires these in: :func:`register_cli` adds the ``view`` sub-command;
+``vampc.cli.main`` wires these in: :func:`register_cli` adds the ``view`` sub-command;
 :func:`add_run_options` adds ``--viz`` and ``--html FILE`` to ``run`` and
 :func:`handle_run_options` acts on them once the run is written. Nothing here imports meshcat
 until one of these options is actually used.
@@ -9,7 +9,7 @@ until one of these options is actually used.
 animation player's time controls. To also watch the robot *during* the run, start the viewer
 before simulating with :func:`start_run_viewer` and pass its ``on_step(t_s, q)`` to the
 simulator (it streams the robot at ~30 Hz of wall-clock time); this needs a per-step hook in the
-simulator, which ``vampc.simulator.simulate`` does not have yet.
+simulator, which ``vampc.sim.loop.simulate`` does not have yet.
 """
 
 from __future__ import annotations
@@ -166,8 +166,8 @@ def handle_run_options(
 
     Args:
         args: The parsed ``run`` arguments (``viz``, ``html``, optionally ``quiet``).
-        scenario: The run's :class:`~vampc.scenario.Scenario`.
-        log: The run's :class:`~vampc.simulator.Log`.
+        scenario: The run's :class:`~vampc.scenario.load.Scenario`.
+        log: The run's :class:`~vampc.sim.loop.Log`.
         viewer: The viewer of :func:`start_run_viewer`, if one was started before the run.
 
     Raises:

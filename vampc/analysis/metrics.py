@@ -1,4 +1,4 @@
-"""Metrics of a run, computed from its :class:`~vampc.simulator.Log` only.
+"""Metrics of a run, computed from its :class:`~vampc.sim.loop.Log` only.
 
 All image metrics use the noise-free features of the plant (``Log.true_features_px``), so that
 pixel noise does not count as tracking error; the controller itself only saw the noisy frames.
@@ -12,8 +12,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from vampc.scenario import Scenario
-    from vampc.simulator import Log
+    from vampc.scenario.load import Scenario
+    from vampc.sim.log import Log
 
 __all__ = ["METRIC_DESCRIPTIONS", "compute_metrics", "image_error_px"]
 

@@ -2,7 +2,7 @@
 
 Every field has its unit in its name. Unknown keys and wrong types are refused with a
 :class:`~vampc.errors.ConfigError` naming the file and the dotted key. `docs/scenarios.md` is
-generated from these classes (``python -m vampc.config``) and a test keeps it in step.
+generated from these classes (``python -m vampc.scenario.schema``) and a test keeps it in step.
 """
 
 from __future__ import annotations
@@ -532,7 +532,8 @@ def schema_markdown() -> str:
     lines = [
         "# Scenario schema",
         "",
-        "Generated from `vampc/config.py` by `python -m vampc.config > docs/scenarios.md`;",
+        "Generated from `vampc/scenario/schema.py` by",
+        "`python -m vampc.scenario.schema > docs/scenarios.md`;",
         "`tests/test_config.py` fails when this page and the code disagree.",
         "Every key has its unit in its name. Unknown keys are refused.",
         "",
@@ -606,7 +607,7 @@ def _attribute_docs(doc: str) -> dict[str, str]:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    # Import the module by name so that the classes are vampc.config's, not __main__'s.
-    from vampc.config import schema_markdown as _schema_markdown
+    # Import the module by name so that the classes are vampc.scenario.schema's, not __main__'s.
+    from vampc.scenario.schema import schema_markdown as _schema_markdown
 
     print(_schema_markdown(), end="")
