@@ -1,21 +1,66 @@
 """The record of one run (:class:`Log`) and its file, ``trajectory.csv`` (one row per plant step).
 
 The simulator (:mod:`vampc.sim.loop`) fills a :class:`Log`; metrics, figures and the Meshcat
-replay read it.
+replay read it. :data:`TRAJECTORY_COLUMNS` is the one place that names the columns of
+``trajectory.csv``: :meth:`Log.columns` / :meth:`Log.write_csv` write them and
+:func:`read_trajectory_csv` reads them back.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Log"]
+from vampc.errors import ConfigError
+
+__all__ = ["TRAJECTORY_COLUMNS", "ColumnGroup", "Log", "read_trajectory_csv"]
 
 FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ColumnGroup:
+    """The columns of ``trajectory.csv`` that hold one :class:`Log` attribute.
+
+    Attributes:
+        attribute: The :class:`Log` attribute (``"q"``, ``"force_world_N"``, ...).
+        names: Fixed column names, one per column of the attribute (``("f_x", "f_y", "f_z")``;
+            one name for a 1-D attribute); empty for a numbered group.
+        prefix: For a numbered group, the prefix of its names ``<prefix>0, <prefix>1, ...``
+            (one per column of an (N, k) attribute whose width k depends on the run).
+        width: For a numbered group, what its width counts: ``"joints"`` (n, at least 1) or
+            ``"features"`` (2k, may be 0); the groups of one kind are equally wide.
+    """
+
+    attribute: str
+    names: tuple[str, ...] = ()
+    prefix: str = ""
+    width: Literal["", "joints", "features"] = ""
+
+    def header(self, width: int) -> list[str]:
+        """The column names for an attribute ``width`` columns wide."""
+        return list(self.names) if self.names else [f"{self.prefix}{i}" for i in range(width)]
+
+
+#: The columns of ``trajectory.csv`` in file order (README: "Outputs").
+TRAJECTORY_COLUMNS: tuple[ColumnGroup, ...] = (
+    ColumnGroup("t_s", names=("t",)),
+    ColumnGroup("q", prefix="q_", width="joints"),
+    ColumnGroup("dq", prefix="dq_", width="joints"),
+    ColumnGroup("tau_Nm", prefix="tau_", width="joints"),
+    ColumnGroup("tau_cmd_Nm", prefix="tau_cmd_", width="joints"),
+    ColumnGroup("force_world_N", names=("f_x", "f_y", "f_z")),
+    ColumnGroup("force_command_N", names=("fd",)),
+    ColumnGroup("position_world", names=("p_x", "p_y", "p_z")),
+    ColumnGroup("features_px", prefix="s_", width="features"),
+    ColumnGroup("desired_features_px", prefix="sd_", width="features"),
+    ColumnGroup("reference_features_px", prefix="sr_", width="features"),
+)
 
 
 @dataclass
@@ -85,36 +130,89 @@ class Log:
         return self.force_world_N @ self.force_direction_world
 
     def columns(self) -> tuple[list[str], FloatArray]:
-        """Header and data matrix of ``trajectory.csv``."""
-        n = self.q.shape[1]
-        m = self.features_px.shape[1]
-        names = ["t"]
-        names += [f"q_{i}" for i in range(n)]
-        names += [f"dq_{i}" for i in range(n)]
-        names += [f"tau_{i}" for i in range(n)]
-        names += [f"tau_cmd_{i}" for i in range(n)]
-        names += ["f_x", "f_y", "f_z", "fd", "p_x", "p_y", "p_z"]
-        names += [f"s_{j}" for j in range(m)]
-        names += [f"sd_{j}" for j in range(m)]
-        names += [f"sr_{j}" for j in range(m)]
-        data = np.column_stack(
-            [
-                self.t_s,
-                self.q,
-                self.dq,
-                self.tau_Nm,
-                self.tau_cmd_Nm,
-                self.force_world_N,
-                self.force_command_N,
-                self.position_world,
-                self.features_px,
-                self.desired_features_px,
-                self.reference_features_px,
-            ]
-        )
-        return names, data
+        """Header and data matrix of ``trajectory.csv`` (:data:`TRAJECTORY_COLUMNS`)."""
+        names: list[str] = []
+        blocks: list[FloatArray] = []
+        for group in TRAJECTORY_COLUMNS:
+            values = np.asarray(getattr(self, group.attribute), dtype=float)
+            block = values.reshape(values.shape[0], -1)
+            names += group.header(block.shape[1])
+            blocks.append(block)
+        return names, np.column_stack(blocks)
 
     def write_csv(self, path: str | Path) -> None:
         """Write ``trajectory.csv`` (one row per plant step; columns as in the README)."""
         names, data = self.columns()
         np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+
+
+def read_trajectory_csv(path: str | Path) -> dict[str, FloatArray]:
+    """Read a ``trajectory.csv`` written by :meth:`Log.write_csv`.
+
+    Args:
+        path: The CSV file.
+
+    Returns:
+        One array per group of :data:`TRAJECTORY_COLUMNS`, keyed by its :class:`Log` attribute
+        and shaped as that attribute: (N,) for ``t_s`` and ``force_command_N``, (N, k)
+        otherwise (k = 0 for a numbered group without columns, e.g. a run without features).
+
+    Raises:
+        ConfigError: If the file is missing, unreadable or empty, if the header and the rows
+            disagree, or if a column is missing (naming the file).
+    """
+    file = Path(path)
+    names, data = _read_table(file)
+    index = {name: i for i, name in enumerate(names)}
+    out: dict[str, FloatArray] = {}
+    widths: dict[str, dict[str, int]] = {"joints": {}, "features": {}}
+    for group in TRAJECTORY_COLUMNS:  # a fixed group must be complete, a numbered one counted
+        if group.names:
+            missing = [name for name in group.names if name not in index]
+            if missing:
+                raise ConfigError(f"no column '{missing[0]}' in the header", file=file)
+            cols = [index[name] for name in group.names]
+        else:
+            cols = []
+            while f"{group.prefix}{len(cols)}" in index:
+                cols.append(index[f"{group.prefix}{len(cols)}"])
+            widths[group.width][group.prefix] = len(cols)
+        values = data[:, cols]
+        out[group.attribute] = values[:, 0] if len(group.names) == 1 else values
+    _check_widths(widths, file)
+    return out
+
+
+def _read_table(file: Path) -> tuple[list[str], FloatArray]:
+    """The header names and the (N, columns) rows of a CSV file with at least one row."""
+    if not file.is_file():
+        raise ConfigError("file not found", file=file)
+    try:
+        with file.open(encoding="utf-8") as f:
+            header = f.readline().strip()
+        with warnings.catch_warnings():  # an empty file is reported below
+            warnings.simplefilter("ignore", UserWarning)
+            data = np.loadtxt(file, delimiter=",", skiprows=1, ndmin=2, dtype=float)
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ConfigError(f"cannot read the trajectory: {e}", file=file) from e
+    names = [name.strip() for name in header.split(",")]
+    if data.size == 0:
+        raise ConfigError("the trajectory has no rows", file=file)
+    if data.shape[1] != len(names):
+        raise ConfigError(
+            f"the header names {len(names)} columns but the rows have {data.shape[1]}", file=file
+        )
+    return names, data
+
+
+def _check_widths(widths: dict[str, dict[str, int]], file: Path) -> None:
+    """Each joint group has a column; the numbered groups of one kind are equally wide."""
+    for prefix, count in widths["joints"].items():
+        if count == 0:
+            raise ConfigError(f"no column '{prefix}0' in the header", file=file)
+    for kind, by_prefix in widths.items():
+        if len(set(by_prefix.values())) > 1:
+            found = ", ".join(f"{count} {prefix}" for prefix, count in by_prefix.items())
+            raise ConfigError(
+                f"expected as many columns per group of {kind}, got {found}", file=file
+            )
