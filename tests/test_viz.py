@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import dataclasses
 import json
 import os
 import re
@@ -108,28 +109,64 @@ def _commands(html: str) -> list[dict[str, Any]]:
     return [blank(umsgpack.unpackb(base64.b64decode(b))) for b in blobs]
 
 
+def _page_template(html: str) -> str:
+    """A static HTML page without its drawing commands and whitespace."""
+    blob = r'fetch\("data:application/octet-binary;base64,[A-Za-z0-9+/=]*"\)'
+    without = re.sub(blob, "", html)
+    assert "octet-binary" not in without and len(without) > 100_000  # the viewer script stays
+    return re.sub(r"\s+", "", without)
+
+
 # --------------------------------------------------------------------------------------------
 # No meshcat at import time
 # --------------------------------------------------------------------------------------------
 
 
 def test_import_vampc_does_not_import_meshcat() -> None:
+    """Neither importing vampc.viz nor reading a run folder's data loads meshcat."""
     code = (
         "import sys, vampc, vampc.cli.main, vampc.viz, vampc.cli.view\n"
         "parser = vampc.cli.main.build_parser()\n"
-        "bad = sorted(m for m in sys.modules if m == 'meshcat' or m.startswith('meshcat.')"
-        " or m == 'vampc.viz.meshcat')\n"
+        "from vampc.viz import DEFAULT_FPS, ReplayData, load_run\n"
+        "bad = sorted(m for m in sys.modules if m == 'meshcat' or m.startswith('meshcat.'))\n"
         "assert not bad, bad\n"
+        "from vampc.viz import build_replay\n"
+        "assert 'meshcat' in sys.modules\n"  # the check above can fail
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
 
 
-def test_handle_run_options_without_flags_is_a_no_op() -> None:
+class _Untouchable:
+    """Fails the test on any attribute access."""
+
+    def __getattr__(self, name: str) -> Any:
+        raise AssertionError(f"handle_run_options touched .{name}")
+
+
+class _FakeViewer:
+    """Records :meth:`close` calls (a stand-in for vampc.cli.view.RunViewer)."""
+
+    def __init__(self) -> None:
+        self.closed = 0
+
+    def close(self) -> None:
+        self.closed += 1
+
+
+def test_handle_run_options_without_flags_is_a_no_op(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Without --viz / --html: no file, the run is not read, a viewer started before is closed."""
     from vampc.cli.view import handle_run_options
 
+    monkeypatch.chdir(tmp_path)
     args = argparse.Namespace(viz=False, html=None)
-    handle_run_options(args, scenario=None, log=None)  # touches neither
+    handle_run_options(args, scenario=_Untouchable(), log=_Untouchable())
+    viewer = _FakeViewer()
+    handle_run_options(args, _Untouchable(), _Untouchable(), viewer)  # type: ignore[arg-type]
+    assert viewer.closed == 1
+    assert list(tmp_path.iterdir()) == []
 
 
 # --------------------------------------------------------------------------------------------
@@ -144,8 +181,12 @@ def test_replay_data_from_csv_matches_the_log(two_link_run: tuple[Path, Any, Any
     from_csv = ReplayData.from_csv(run_dir / "trajectory.csv")
     from_log = ReplayData.from_log(log)
     assert from_csv.n_rows == log.n_steps
-    for name in ("t_s", "q", "force_world_N", "position_world", "desired_features_px"):
-        np.testing.assert_allclose(getattr(from_csv, name), getattr(from_log, name), atol=1e-8)
+    for field in dataclasses.fields(ReplayData):
+        written = getattr(from_log, field.name)
+        np.testing.assert_allclose(
+            getattr(from_csv, field.name), written, rtol=5e-10, atol=0.0, err_msg=field.name
+        )
+        np.testing.assert_array_equal(written, getattr(log, field.name), err_msg=field.name)
 
 
 def test_subsample_keeps_the_ends(two_link_run: tuple[Path, Any, Any]) -> None:
@@ -165,7 +206,8 @@ def test_load_run(two_link_run: tuple[Path, Any, Any]) -> None:
     run_dir, scenario, log = two_link_run
     loaded, data = load_run(run_dir)
     assert loaded.name == scenario.name
-    assert data.q.shape == log.q.shape
+    np.testing.assert_allclose(data.q, log.q, rtol=5e-10)
+    np.testing.assert_allclose(data.reference_features_px, log.reference_features_px, rtol=5e-10)
 
 
 def test_load_run_errors(two_link_run: tuple[Path, Any, Any], tmp_path: Path) -> None:
@@ -192,16 +234,17 @@ def test_load_run_errors(two_link_run: tuple[Path, Any, Any], tmp_path: Path) ->
     (partial / "trajectory.csv").write_text("t,q_0\n0.0,abc\n")
     with pytest.raises(RunDirError, match="cannot read"):
         load_run(partial, SCENARIO_DIR / "two_link_paper.yaml")
+    (partial / "trajectory.csv").write_text("t,q_0\n0.0,1.0\n")
+    with pytest.raises(RunDirError, match="no column 'f_x'") as info:
+        load_run(partial, SCENARIO_DIR / "two_link_paper.yaml")
+    assert info.value.file == partial / "trajectory.csv"
 
 
 def test_vampc_view_exit_code_2_on_a_bad_run_dir(tmp_path: Path, capsys: Any) -> None:
     from vampc.cli.main import build_parser, main
 
     commands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    if "view" not in commands.choices:
-        pytest.skip(
-            "`vampc view` is not wired into vampc.cli.main yet (vampc.cli.view.register_cli)"
-        )
+    assert "view" in commands.choices
     assert main(["view", str(tmp_path), "--no-open"]) == 2
     err = capsys.readouterr().err
     assert "no trajectory.csv" in err and str(tmp_path) in err
@@ -238,8 +281,6 @@ def test_build_replay_scene(two_link_run: tuple[Path, Any, Any]) -> None:
 
 
 def test_eye_in_hand_camera_moves_with_its_mount(tmp_path: Path) -> None:
-    import dataclasses
-
     import umsgpack
 
     from vampc.scenario.load import load_scenario
@@ -315,11 +356,16 @@ def test_live_server_serves_the_same_scene(two_link_run: tuple[Path, Any, Any]) 
         live = server.static_html()
         assert server.alive
     assert not server.alive
-    assert _commands(live) == _commands(replay_html(scenario, data))
+    offline = replay_html(scenario, data)
+    assert _commands(live) == _commands(offline)
+    # the page around the commands is Meshcat's own (vampc.viz.offline copies its template;
+    # only whitespace may differ)
+    assert _page_template(offline) == _page_template(live)
 
 
-def test_serve_forever_stops_on_ctrl_c_and_on_a_dead_server(monkeypatch: Any) -> None:
-    import vampc.viz.meshcat as vm
+def test_serve_forever_stops_on_ctrl_c_and_on_a_dead_server() -> None:
+    import signal
+
     from vampc.viz import MeshcatServer, ViewerError
 
     server = MeshcatServer()
@@ -329,40 +375,39 @@ def test_serve_forever_stops_on_ctrl_c_and_on_a_dead_server(monkeypatch: Any) ->
         server.serve_forever(poll_s=0.01)
     assert not server.alive
 
-    real_sleep = vm.time.sleep
-    interrupted: list[float] = []
+    before = signal.getsignal(signal.SIGTERM)
+    waits: list[tuple[float, Any]] = []
 
-    def interrupt_once(seconds: float) -> None:  # Ctrl-C during the first wait
-        if not interrupted:
-            interrupted.append(seconds)
-            raise KeyboardInterrupt
-        real_sleep(seconds)
+    def interrupt(seconds: float) -> None:  # Ctrl-C during the first wait
+        waits.append((seconds, signal.getsignal(signal.SIGTERM)))
+        raise KeyboardInterrupt
 
     server = MeshcatServer()
-    monkeypatch.setattr(vm.time, "sleep", interrupt_once)
-    server.serve_forever()
-    monkeypatch.undo()
-    assert interrupted and not server.alive
+    server.serve_forever(poll_s=0.25, sleep=interrupt)
+    assert len(waits) == 1 and waits[0][0] == 0.25
+    assert waits[0][1] is not before  # SIGTERM stops the wait while serving ...
+    assert signal.getsignal(signal.SIGTERM) is before  # ... and is restored afterwards
+    assert not server.alive
 
 
 @pytest.fixture
 def no_blocking(monkeypatch: Any) -> dict[str, list[str]]:
     """Make serving return at once and record what would be opened in a browser."""
-    import vampc.viz.meshcat as vm
+    import vampc.viz.server as vs
 
     calls: dict[str, list[str]] = {"opened": [], "served": []}
 
-    def serve(self: Any, poll_s: float = 0.5) -> None:
+    def serve(self: Any, poll_s: float = 0.5, **kwargs: Any) -> None:
         calls["served"].append(self.url)
         self.close()
 
-    monkeypatch.setattr(vm.MeshcatServer, "serve_forever", serve)
+    monkeypatch.setattr(vs.MeshcatServer, "serve_forever", serve)
 
     def record(url: str) -> bool:
         calls["opened"].append(url)
         return True
 
-    monkeypatch.setattr(vm, "open_in_browser", record)
+    monkeypatch.setattr(vs, "open_in_browser", record)
     return calls
 
 
@@ -394,8 +439,10 @@ def test_run_viz_streams_then_replays_in_the_same_server(
     assert viewer is not None
     for i in range(0, log.n_steps, 10):
         viewer.on_step(float(log.t_s[i]), log.q[i])
+    streamed = viewer.on_step.n_updates
+    assert streamed >= 1  # the first step is always shown
     viewer.on_step.update(log.q[-1])
-    assert viewer.on_step.n_updates >= 1
+    assert viewer.on_step.n_updates == streamed + 1
     handle_run_options(args, scenario, log, viewer)
     assert no_blocking["served"] == [viewer.server.url]
     assert no_blocking["opened"] == [viewer.server.url]  # opened once, before the run
@@ -445,20 +492,48 @@ def test_vampc_view_serves_until_interrupted(
         urllib.request.urlopen(url, timeout=5)
 
 
-def test_live_robot_is_cheap_between_updates(two_link_run: tuple[Path, Any, Any]) -> None:
-    import time
+class _StepClock:
+    """A wall clock that advances ``step_s`` per reading."""
 
-    from vampc.viz import LiveRobot, MeshcatServer
+    def __init__(self, step_s: float) -> None:
+        self.step_s = step_s
+        self.readings = 0
+
+    def __call__(self) -> float:
+        self.readings += 1
+        return (self.readings - 1) * self.step_s
+
+
+def test_live_robot_sends_only_the_throttled_updates(two_link_run: tuple[Path, Any, Any]) -> None:
+    """At 30 Hz, 1001 steps read 1 ms apart send 30 updates (t = 0, 34, ..., 986 ms); the other
+    steps read the clock and send nothing; an update places every moving visual at q."""
+    import umsgpack
+
+    from vampc.viz import LiveRobot, ViewerError, offline_visualizer
+    from vampc.viz.robot_visual import RobotVisual
 
     _, scenario, log = two_link_run
-    with MeshcatServer() as server:
-        stream = LiveRobot(server.visualizer, scenario, rate_Hz=30.0)
-        start = time.perf_counter()
-        for i in range(log.n_steps):
-            stream(float(log.t_s[i]), log.q[i])
-        elapsed = time.perf_counter() - start
-    assert 1 <= stream.n_updates <= elapsed * 30.0 + 1
-    assert elapsed < 0.25, f"streaming {log.n_steps} steps took {elapsed:.3f} s"
+    visual = RobotVisual(scenario)
+    n_moving = sum(visual.moving)
+    vis = offline_visualizer()
+    clock = _StepClock(1e-3)
+    stream = LiveRobot(vis, scenario, rate_Hz=30.0, clock=clock)
+    sent_before = vis.window.n_commands
+    assert log.n_steps == 1001
+    for i in range(log.n_steps):
+        stream(float(log.t_s[i]), log.q[i])
+    assert clock.readings == log.n_steps
+    assert stream.n_updates == 30
+    assert vis.window.n_commands - sent_before == 30 * n_moving
+
+    stream.update(log.q[-1])
+    node = vis.window.tree["meshcat"]["vampc"]["robot"]["visuals"]["link2_0"]
+    sent = np.array(umsgpack.unpackb(node.transform)["matrix"]).reshape(4, 4).T
+    visual.update(log.q[-1])
+    g = visual.visual_model.getGeometryId("link2_0")
+    np.testing.assert_allclose(sent[:3, 3], visual.visual_data.oMg[g].translation, atol=1e-6)
+    with pytest.raises(ViewerError, match="> 0 Hz"):
+        LiveRobot(vis, scenario, rate_Hz=0.0)
 
 
 # --------------------------------------------------------------------------------------------

@@ -88,7 +88,7 @@ def register_cli(subparsers: Any) -> argparse.ArgumentParser:
 
 def cmd_view(args: argparse.Namespace) -> int:
     """Run ``vampc view``; returns the exit code (0)."""
-    from vampc.viz.meshcat import DEFAULT_FPS, load_run
+    from vampc.viz import DEFAULT_FPS, load_run
 
     scenario, data = load_run(args.run_dir, args.scenario)
     options = {"fps": args.fps or DEFAULT_FPS}
@@ -120,13 +120,13 @@ class RunViewer:
     """A Meshcat server that shows a run live (:func:`start_run_viewer`) and then replays it.
 
     Attributes:
-        server: The :class:`~vampc.viz.meshcat.MeshcatServer`.
+        server: The :class:`~vampc.viz.server.MeshcatServer`.
         on_step: ``on_step(t_s, q)`` streams the robot (throttled to ~30 Hz wall clock); pass it
             to the simulator's per-step hook.
     """
 
     def __init__(self, scenario: Any, *, rate_Hz: float = 30.0) -> None:
-        from vampc.viz.meshcat import LiveRobot, MeshcatServer
+        from vampc.viz import LiveRobot, MeshcatServer
 
         self.server = MeshcatServer()
         try:
@@ -148,7 +148,7 @@ def start_run_viewer(args: argparse.Namespace, scenario: Any) -> RunViewer | Non
     """
     if not getattr(args, "viz", False):
         return None
-    from vampc.viz.meshcat import open_in_browser
+    from vampc.viz import open_in_browser
 
     viewer = RunViewer(scenario)
     print(f"vampc run: Meshcat viewer at {viewer.server.url} (live during the run)", flush=True)
@@ -179,7 +179,7 @@ def handle_run_options(
         if viewer is not None:
             viewer.close()
         return
-    from vampc.viz.meshcat import ReplayData
+    from vampc.viz import ReplayData
 
     data = ReplayData.from_log(log)
     quiet = bool(getattr(args, "quiet", False))
@@ -212,7 +212,7 @@ def _write_html(
     open_browser: bool,
     quiet: bool = False,
 ) -> Path:
-    from vampc.viz.meshcat import open_in_browser, write_replay_html
+    from vampc.viz import open_in_browser, write_replay_html
 
     out = write_replay_html(path, scenario, data, **options)
     if not quiet:
@@ -233,12 +233,7 @@ def _serve(
 ) -> None:
     import signal
 
-    from vampc.viz.meshcat import (
-        MeshcatServer,
-        _stop_on_termination,
-        build_replay,
-        open_in_browser,
-    )
+    from vampc.viz import MeshcatServer, build_replay, open_in_browser, stop_on_termination
 
     if server is None:
         server = MeshcatServer()
@@ -247,7 +242,7 @@ def _serve(
     except BaseException:
         server.close()
         raise
-    previous = _stop_on_termination()  # SIGTERM/SIGHUP -> KeyboardInterrupt from here on
+    previous = stop_on_termination()  # SIGTERM/SIGHUP -> KeyboardInterrupt from here on
     try:
         print(
             f"{prog}: Meshcat replay of {scenario.name} ({info.duration_s:.2f} s, "
