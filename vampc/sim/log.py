@@ -47,7 +47,8 @@ class ColumnGroup:
         return list(self.names) if self.names else [f"{self.prefix}{i}" for i in range(width)]
 
 
-#: The columns of ``trajectory.csv`` in file order (README: "Outputs").
+#: The columns of ``trajectory.csv`` in file order: ``t``; ``q_i, dq_i, tau_i, tau_cmd_i`` (n
+#: each); ``f_x, f_y, f_z, fd, p_x, p_y, p_z``; ``s_j, sd_j, sr_j`` (2k each).
 TRAJECTORY_COLUMNS: tuple[ColumnGroup, ...] = (
     ColumnGroup("t_s", names=("t",)),
     ColumnGroup("q", prefix="q_", width="joints"),
@@ -141,7 +142,8 @@ class Log:
         return names, np.column_stack(blocks)
 
     def write_csv(self, path: str | Path) -> None:
-        """Write ``trajectory.csv`` (one row per plant step; columns as in the README)."""
+        """Write ``trajectory.csv``: one row per plant step, :data:`TRAJECTORY_COLUMNS`, 10
+        significant digits (``%.10g``); :func:`read_trajectory_csv` reads it back."""
         names, data = self.columns()
         np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
 

@@ -7,6 +7,8 @@ each:
 - :mod:`vampc.viz.replay_data`: :class:`ReplayData` (what a replay draws, from a ``Log`` or a
   run folder's ``trajectory.csv``) and :func:`load_run`; no meshcat.
 - :mod:`vampc.viz.robot_visual`: the robot's URDF visuals posed by the scenario's joints.
+- :mod:`vampc.viz.frames`: the per-frame kinematics of a replay (visuals, camera, points).
+- :mod:`vampc.viz.viewpoint`: the world turned z-up, the scene's size, the viewer camera.
 - :mod:`vampc.viz.scene`: :func:`build_replay` draws the scene and its animation into any
   ``meshcat.Visualizer``.
 - :mod:`vampc.viz.server`: :class:`MeshcatServer` (the live viewer), :class:`LiveRobot`

@@ -1,7 +1,9 @@
 """The replay scene: a run drawn into any ``meshcat.Visualizer`` with its animation tracks.
 
 :func:`build_replay` draws into a live server's visualizer (:mod:`vampc.viz.server`) or an
-offline one (:mod:`vampc.viz.offline`). The scene (node paths under ``/meshcat/vampc``):
+offline one (:mod:`vampc.viz.offline`), from the per-frame kinematics of :mod:`vampc.viz.frames`
+and the placement of :mod:`vampc.viz.viewpoint`; one function draws each element. The scene
+(node paths under ``/meshcat/vampc``):
 
 - ``robot``: the robot's URDF visuals (:class:`~vampc.viz.robot_visual.RobotVisual`, loaded into
   Meshcat by :class:`pinocchio.visualize.MeshcatVisualizer`; example-robot-data meshes resolve
@@ -51,11 +53,12 @@ with warnings.catch_warnings():  # meshcat's server module imports a deprecated 
     from meshcat.animation import Animation, AnimationClip, AnimationTrack
 
 from vampc.viz.errors import ViewerError
+from vampc.viz.frames import PointFrames, RobotFrames, camera_depths, point_frames, robot_frames
 from vampc.viz.replay_data import DEFAULT_FPS, ReplayData
 from vampc.viz.robot_visual import RobotVisual
+from vampc.viz.viewpoint import EZ, Viewpoint, fit_scene, rotation_between
 
 if TYPE_CHECKING:
-    from vampc.model.camera import CameraIntrinsics
     from vampc.scenario.load import Scenario
 
 __all__ = ["ROBOT_NODE", "ROOT_NODE", "ReplayInfo", "build_replay"]
@@ -81,13 +84,6 @@ _FRUSTUM = 0x555555
 _PLANE = 0x8C96A0
 _BACKGROUND_TOP = [0.98, 0.98, 0.98]
 _BACKGROUND_BOTTOM = [0.78, 0.80, 0.84]
-
-# The default viewer camera of Meshcat: vertical field of view 75 deg.
-_VIEW_HALF_FOV_Y = math.radians(37.5)
-_VIEW_ASPECT = 4.0 / 3.0
-_VIEW_MARGIN = 1.25
-
-_EZ = np.array([0.0, 0.0, 1.0])
 
 
 @dataclass(frozen=True)
@@ -160,9 +156,9 @@ def build_replay(
     clip_fps, duration_s = _clip_timing(sub.t_s, fps)
     tracks = _Tracks(vis, clip_fps, (sub.t_s - sub.t_s[0]) * clip_fps)
     visual = RobotVisual(scenario)
-    robot = _robot_frames(visual, sub.q)
-    points = _point_frames(scenario, sub)
-    view = _fit_scene(scenario, sub, robot, points)
+    robot = robot_frames(visual, sub.q)
+    points = point_frames(scenario, sub)
+    view = fit_scene(scenario, sub, robot, points)
     scale = _force_scale(sub, view.size_m, force_scale_m_per_N)
 
     _draw_stage(vis, view)
@@ -195,216 +191,6 @@ def _clip_timing(t_s: FloatArray, fps: float) -> tuple[float, float]:
     return float(fps), duration_s
 
 
-# --------------------------------------------------------------------------------------------
-# Per-frame kinematics
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _RobotFrames:
-    """The robot's visuals per frame.
-
-    Attributes:
-        geometry_position_world: Visual positions, world, m, (F, G, 3).
-        geometry_rotation_world: Visual orientations, world, (F, G, 3, 3).
-        extent_world: Joint origins and visual bounding-box corners of all frames, world, m,
-            (P, 3).
-    """
-
-    geometry_position_world: FloatArray
-    geometry_rotation_world: FloatArray
-    extent_world: FloatArray
-
-
-def _robot_frames(visual: RobotVisual, q: FloatArray) -> _RobotFrames:
-    """Place the visuals at each row of ``q`` (rad, (F, n))."""
-    n_frames, n_geoms = q.shape[0], len(visual.visual_model.geometryObjects)
-    position = np.empty((n_frames, n_geoms, 3))
-    rotation = np.empty((n_frames, n_geoms, 3, 3))
-    extent = []
-    for i in range(n_frames):
-        visual.update(q[i])
-        for g in range(n_geoms):
-            placement = visual.visual_data.oMg[g]
-            position[i, g] = placement.translation
-            rotation[i, g] = placement.rotation
-        extent.append(visual.extent_points())
-    return _RobotFrames(position, rotation, np.vstack(extent))
-
-
-@dataclass(frozen=True)
-class _PointFrames:
-    """The camera, the feature points and the desired path per frame.
-
-    Attributes:
-        transform_camera_to_world: Camera poses, (F, 4, 4).
-        features_world: True feature points, world, m, (F, k, 3).
-        desired_features_world: ``s_d`` back-projected at the true depths, world, m, (F, k, 3)
-            (0 where a point lies behind the camera).
-        reference_features_world: ``s_r`` back-projected likewise, world, m, (F, k, 3).
-        desired_position_world: Desired end-effector position, world, m, (F, 3).
-    """
-
-    transform_camera_to_world: FloatArray
-    features_world: FloatArray
-    desired_features_world: FloatArray
-    reference_features_world: FloatArray
-    desired_position_world: FloatArray
-
-
-def _point_frames(scenario: Scenario, sub: ReplayData) -> _PointFrames:
-    """The camera, the feature points (true, desired, reference) and the desired path per row."""
-    robot, camera, features = scenario.robot, scenario.camera, scenario.point_features
-    n_frames, k = sub.n_rows, features.n_points
-    points_local = np.asarray(features.points, dtype=float)
-    transforms = np.empty((n_frames, 4, 4))
-    true_world = np.empty((n_frames, k, 3))
-    desired_world = np.empty((n_frames, k, 3))
-    reference_world = np.empty((n_frames, k, 3))
-    for i in range(n_frames):
-        q = sub.q[i]
-        if features.in_world:
-            true_world[i] = points_local
-        else:
-            r_f, p_f = robot.frame_placement(q, features.frame)
-            true_world[i] = points_local @ np.asarray(r_f).T + np.asarray(p_f)
-        transforms[i] = camera.transform_camera_to_world(q, robot)
-        depths = _camera_depths(true_world[i], transforms[i])
-        depths = np.where(depths > 1e-6, depths, np.nan)
-        desired_world[i] = _back_project(
-            sub.desired_features_px[i], depths, transforms[i], camera.intrinsics
-        )
-        reference_world[i] = _back_project(
-            sub.reference_features_px[i], depths, transforms[i], camera.intrinsics
-        )
-    desired_path = np.array([scenario.path_reference.position(float(ti)) for ti in sub.t_s])
-    return _PointFrames(
-        transform_camera_to_world=transforms,
-        features_world=true_world,
-        desired_features_world=np.nan_to_num(desired_world, nan=0.0),
-        reference_features_world=np.nan_to_num(reference_world, nan=0.0),
-        desired_position_world=desired_path,
-    )
-
-
-def _camera_depths(points_world: FloatArray, transform_camera_to_world: FloatArray) -> FloatArray:
-    """Depths (camera z) of world points (k, 3), m, (k,)."""
-    optical_axis_world = transform_camera_to_world[:3, :3][:, 2]
-    return (points_world - transform_camera_to_world[:3, 3]) @ optical_axis_world
-
-
-def _back_project(
-    pixels: FloatArray,
-    depths: FloatArray,
-    transform_camera_to_world: FloatArray,
-    intr: CameraIntrinsics,
-) -> FloatArray:
-    """World points seen at ``pixels`` (2k,) at camera depths ``depths`` (k,), (k, 3)."""
-    uv = np.asarray(pixels, dtype=float).reshape(-1, 2)
-    z = np.asarray(depths, dtype=float)
-    points_camera = np.column_stack(
-        [(uv[:, 0] - intr.cx_px) / intr.fx_px * z, (uv[:, 1] - intr.cy_px) / intr.fy_px * z, z]
-    )
-    rotation = transform_camera_to_world[:3, :3]
-    return points_camera @ rotation.T + transform_camera_to_world[:3, 3]
-
-
-# --------------------------------------------------------------------------------------------
-# Where the scene sits and where the viewer camera looks from
-# --------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _View:
-    """The scene's size and placement in the viewer.
-
-    Attributes:
-        rotation_world_to_viewer: Rotation from the scenario's world to Meshcat's z-up frame.
-        centre_world: Centre of the scene's bounding box, world, m, (3,).
-        size_m: Diagonal of the scene's bounding box (at least 0.2 m), m; sets the size of the
-            markers, arrows and planes.
-        target_viewer: Point the viewer camera orbits around, viewer frame, m, (3,).
-        eye_viewer: Viewer camera position, viewer frame, m, (3,).
-    """
-
-    rotation_world_to_viewer: FloatArray
-    centre_world: FloatArray
-    size_m: float
-    target_viewer: FloatArray
-    eye_viewer: FloatArray
-
-
-def _fit_scene(
-    scenario: Scenario, sub: ReplayData, robot: _RobotFrames, points: _PointFrames
-) -> _View:
-    """Turn ``-gravity`` up and fit the robot, the paths and the feature points into the view."""
-    gravity = scenario.robot.gravity_world
-    up_world = -gravity / np.linalg.norm(gravity) if np.linalg.norm(gravity) > 0 else None
-    rotation = np.eye(3) if up_world is None else _rotation_between(up_world, _EZ)
-    key_points = np.vstack(
-        [
-            robot.extent_world,
-            sub.position_world,
-            points.desired_position_world,
-            points.features_world.reshape(-1, 3),
-        ]
-    )
-    lo, hi = key_points.min(axis=0), key_points.max(axis=0)
-    target, eye = _fit_view(key_points @ rotation.T, _view_direction(scenario, sub.q[0], rotation))
-    return _View(
-        rotation_world_to_viewer=rotation,
-        centre_world=0.5 * (lo + hi),
-        size_m=max(float(np.linalg.norm(hi - lo)), 0.2),
-        target_viewer=target,
-        eye_viewer=eye,
-    )
-
-
-def _fit_view(points: FloatArray, direction: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Target and eye position (viewer frame) so that all ``points`` fit the default camera."""
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    target = 0.5 * (lo + hi)
-    d = direction / np.linalg.norm(direction)
-    up = np.array([0.0, 0.0, 1.0])
-    right = np.cross(-d, up)
-    if np.linalg.norm(right) < 1e-6:
-        right = np.array([1.0, 0.0, 0.0])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, -d)
-    rel = points - target
-    x, y, z = rel @ right, rel @ up, rel @ d
-    tan_y = math.tan(_VIEW_HALF_FOV_Y)
-    tan_x = tan_y * _VIEW_ASPECT
-    extent = float(np.max(np.linalg.norm(rel, axis=1)))
-    # the key points are link origins: leave room for the link geometry around them
-    dist = float(np.max(np.maximum(np.abs(x) / tan_x, np.abs(y) / tan_y) * _VIEW_MARGIN + z))
-    dist = max(dist + 0.1 * extent, 0.3)
-    return target, target + dist * d
-
-
-def _view_direction(scenario: Scenario, q0: FloatArray, rotation: FloatArray) -> FloatArray:
-    """Viewer direction (from target to eye, viewer frame).
-
-    For a planar arm (all joint axes parallel) the view is along the common axis, from the side it
-    points to (so that x runs to the right for the paper's arm), slightly raised; otherwise a
-    three-quarter view from the front.
-    """
-    robot = scenario.robot
-    data = robot.model.createData()
-    jacobian = pin.computeJointJacobians(robot.model, data, np.asarray(q0, dtype=float))
-    angular = np.asarray(jacobian[3:, :], dtype=float).T  # revolute axes in the world, (n, 3)
-    axes = [a / np.linalg.norm(a) for a in angular if np.linalg.norm(a) > 0.5]
-    planar = len(axes) >= 1 and all(abs(abs(a @ axes[0]) - 1.0) < 1e-6 for a in axes)
-    if planar:
-        # from the side the joint axes point to: positive joint motion turns counter-clockwise
-        n_view = rotation @ axes[0]
-        if abs(n_view[2]) > 0.9:  # the arm lies flat: look from above, slightly tilted
-            return np.array([0.15, -0.35, 1.0])
-        side = np.cross(np.array([0.0, 0.0, 1.0]), n_view)
-        return n_view + 0.25 * np.array([0.0, 0.0, 1.0]) + 0.15 * side
-    return np.array([1.0, -1.1, 0.8])
-
-
 def _force_scale(sub: ReplayData, size_m: float, given_m_per_N: float | None) -> float:
     """Arrow length per newton, m/N: ``given_m_per_N``, else the largest force 0.3 scene sizes."""
     if given_m_per_N is not None:
@@ -421,7 +207,7 @@ def _force_scale(sub: ReplayData, size_m: float, given_m_per_N: float | None) ->
 # --------------------------------------------------------------------------------------------
 
 
-def _draw_stage(vis: meshcat.Visualizer, view: _View) -> None:
+def _draw_stage(vis: meshcat.Visualizer, view: Viewpoint) -> None:
     """Background, the scene root turned z-up and shifted to the view target, the world triad.
 
     Meshcat's orbit camera always looks at the viewer's origin: the scene is shifted so that the
@@ -441,7 +227,7 @@ def _draw_robot(
     vis: meshcat.Visualizer,
     tracks: _Tracks,
     visual: RobotVisual,
-    frames: _RobotFrames,
+    frames: RobotFrames,
     q0: FloatArray,
     show: bool,
 ) -> None:
@@ -471,13 +257,13 @@ def _draw_camera(
     vis: meshcat.Visualizer,
     tracks: _Tracks,
     scenario: Scenario,
-    points: _PointFrames,
+    points: PointFrames,
     size_m: float,
 ) -> None:
     """The camera's frustum (to the image corners at the initial feature depth) and body."""
     intr = scenario.camera.intrinsics
     transforms = points.transform_camera_to_world
-    depth0 = np.nanmedian(_camera_depths(points.features_world[0], transforms[0]))
+    depth0 = np.nanmedian(camera_depths(points.features_world[0], transforms[0]))
     depth = float(
         np.clip(depth0 if np.isfinite(depth0) else 0.3 * size_m, 0.05 * size_m, 3 * size_m)
     )
@@ -503,7 +289,7 @@ def _draw_camera(
         tracks.pose(node, transforms[:, :3, 3], list(transforms[:, :3, :3]))
 
 
-def _draw_planes(vis: meshcat.Visualizer, scenario: Scenario, view: _View) -> None:
+def _draw_planes(vis: meshcat.Visualizer, scenario: Scenario, view: Viewpoint) -> None:
     """Each contact plane as a thin translucent box, its front face on the plane."""
     thickness = 0.01 * view.size_m
     extent = 0.5 * view.size_m
@@ -515,11 +301,11 @@ def _draw_planes(vis: meshcat.Visualizer, scenario: Scenario, view: _View) -> No
         box_centre = on_plane - 0.5 * thickness * normal
         node = vis[f"{ROOT_NODE}/planes/plane_{j}"]
         node.set_object(mg.Box([extent, extent, thickness]), _material(_PLANE, opacity=0.45))
-        node.set_transform(_transform(_rotation_between(_EZ, normal), box_centre))
+        node.set_transform(_transform(rotation_between(EZ, normal), box_centre))
 
 
 def _draw_feature_points(
-    vis: meshcat.Visualizer, tracks: _Tracks, points: _PointFrames, size_m: float
+    vis: meshcat.Visualizer, tracks: _Tracks, points: PointFrames, size_m: float
 ) -> None:
     """Spheres at the true (red), desired (green) and reference (orange) feature points."""
     radius = _marker_radius(size_m)
@@ -582,7 +368,7 @@ def _draw_forces(
         )
 
 
-def _set_viewer_camera(vis: meshcat.Visualizer, view: _View) -> None:
+def _set_viewer_camera(vis: meshcat.Visualizer, view: Viewpoint) -> None:
     """Place Meshcat's orbit camera at the eye (it orbits the viewer's origin, the target)."""
     offset = view.eye_viewer - view.target_viewer
     # Meshcat's camera sits in a y-up frame: (x, y, z) -> (x, z, -y)
@@ -630,7 +416,7 @@ def _arrow(
         length = scale * magnitude
         h = min(head_length, length)
         s = max(length - h, _TINY)
-        rotations.append(_rotation_between(ey, u))
+        rotations.append(rotation_between(ey, u))
         head_pos[i] = tails[i] + (s + 0.5 * h) * u
         shaft_pos[i] = tails[i] + 0.5 * s * u
         head_scale[i] = (1.0, h, 1.0)
@@ -690,12 +476,6 @@ def _lines(points: FloatArray, color: int, segments: bool = False) -> mg.Object:
     geometry = mg.PointsGeometry(np.asarray(points, dtype=np.float32).T)
     material = mg.LineBasicMaterial(color=color)
     return mg.LineSegments(geometry, material) if segments else mg.Line(geometry, material)
-
-
-def _rotation_between(a: FloatArray, b: FloatArray) -> FloatArray:
-    """The smallest rotation taking direction a onto direction b."""
-    quat = pin.Quaternion.FromTwoVectors(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
-    return np.asarray(quat.toRotationMatrix(), dtype=float)
 
 
 def _quaternion_xyzw(rotation: FloatArray) -> list[float]:
