@@ -13,8 +13,9 @@ import pytest
 
 import vampc.sim.loop
 from vampc.cli.main import main
+from vampc.controllers.base import controller_names
 from vampc.errors import ConfigError
-from vampc.scenario.load import load_scenario
+from vampc.scenario.load import load_scenario, resolve_scenario, shipped_scenarios
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 REQUIRED_METRICS = (
@@ -119,6 +120,46 @@ def test_run_controller_option(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert strict_json((out / "metrics.json").read_text())["controller"] == "ibvs"
 
 
+@pytest.mark.parametrize("name", ["ur5_table", "ur5_table.yaml"])
+def test_run_a_shipped_scenario_by_name(
+    name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)  # no file of that name here: the name is resolved
+    out = tmp_path / "run"
+    assert main(run_args(name, out)) == 0
+    assert strict_json((out / "metrics.json").read_text())["scenario"] == "ur5_table"
+
+
+def test_a_file_wins_over_a_shipped_name(
+    write_scenario, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = write_scenario({"name": "local_copy"}, name="ur5_table.yaml")
+    monkeypatch.chdir(path.parent)
+    assert resolve_scenario("ur5_table.yaml") == Path("ur5_table.yaml")
+    assert resolve_scenario("ur5_table") == REPO_ROOT / "scenarios" / "ur5_table.yaml"
+    assert resolve_scenario(None).name == "two_link_paper.yaml"
+
+
+def test_unknown_scenario_name_lists_the_shipped_ones(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    line = bad_input_line(capsys, run_args("ur6_table", tmp_path / "out"))
+    assert line.startswith("vampc: error: ur6_table: scenario file not found"), line
+    for path in shipped_scenarios():
+        assert path.stem in line
+
+
+@pytest.mark.parametrize("command", ["run", "compare"])
+def test_help_lists_the_controller_names(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main([command, "--help"])
+    assert info.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps the help text
+    assert "one of: " + ", ".join(controller_names()) in text
+    assert "`vampc scenarios` lists them" in text
+
+
 # --------------------------------------------------------------------------------------------------
 # vampc scenarios
 # --------------------------------------------------------------------------------------------------
@@ -210,10 +251,15 @@ def test_bad_scenario(
     assert not (tmp_path / "out" / "metrics.json").exists()
 
 
-def test_unknown_controller_option(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    line = bad_input_line(capsys, run_args(None, tmp_path / "out", "--controller", "nope"))
-    assert "unknown controller 'nope'" in line
-    assert "ibvs" in line
+@pytest.mark.parametrize("option", ["--controller", "-c"])
+def test_unknown_controller_option(
+    option: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    line = bad_input_line(capsys, run_args(None, tmp_path / "out", option, "nope"))
+    assert line == (
+        "vampc: error: unknown controller 'nope'; choose one of: " + ", ".join(controller_names())
+    )
+    assert not (tmp_path / "out").exists()
 
 
 def test_unwritable_output_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -274,7 +320,32 @@ def test_module_entry_point_missing_file(tmp_path: Path) -> None:
     lines = bad_input_in_process(
         [sys.executable, "-m", "vampc.cli", "run", "nowhere.yaml", "--no-plots"], tmp_path
     )
-    assert lines == ["vampc: error: nowhere.yaml: scenario file not found"]
+    names = ", ".join(path.stem for path in shipped_scenarios())
+    assert lines == [
+        "vampc: error: nowhere.yaml: scenario file not found, nor a shipped scenario name "
+        f"(shipped: {names})"
+    ]
+
+
+@pytest.mark.parametrize("module", ["run", "compare", "bench", "view", "common"])
+def test_sub_command_modules_do_not_import_the_dispatcher(module: str) -> None:
+    """The imports run one way: main -> {run, compare, bench, view} -> common."""
+    code = (
+        "import sys\n"
+        f"import vampc.cli.{module}\n"
+        "assert 'vampc.cli.main' not in sys.modules, sorted(sys.modules)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+
+
+def test_every_sub_command_takes_debug() -> None:
+    from vampc.cli.main import build_parser
+
+    parser = build_parser()
+    for argv in (["run"], ["scenarios"], ["compare"], ["bench"], ["view", "RUN_DIR"]):
+        assert parser.parse_args([*argv, "--debug"]).debug is True, argv
+        assert parser.parse_args(argv).debug is False, argv
 
 
 # --------------------------------------------------------------------------------------------------

@@ -183,8 +183,19 @@ def test_missing_file(tmp_path: Path) -> None:
     expect_load_error(path, None, r"scenario file not found")
 
 
-def test_missing_file_without_suffix_hints_at_yaml(tmp_path: Path) -> None:
-    expect_load_error(tmp_path / "two_link_paper", None, r"did you mean a \.yaml file")
+def test_a_missing_path_is_not_taken_for_a_shipped_name(tmp_path: Path) -> None:
+    # Only a bare name (no folder) is looked up among the shipped scenarios.
+    expect_load_error(
+        tmp_path / "two_link_paper",
+        None,
+        r"scenario file not found, nor a shipped scenario name \(shipped: two_link_paper, ",
+    )
+
+
+def test_load_a_shipped_scenario_by_name() -> None:
+    scenario = load_scenario("ur5_table")
+    assert scenario.name == "ur5_table"
+    assert scenario.path == (REPO_ROOT / "scenarios" / "ur5_table.yaml").resolve()
 
 
 @pytest.mark.parametrize(

@@ -78,11 +78,11 @@ def shots(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _view_parser() -> argparse.ArgumentParser:
-    from vampc.cli.view import add_run_options, register_cli
+    from vampc.cli.view import add_run_options, register
 
     parser = argparse.ArgumentParser(prog="vampc")
     sub = parser.add_subparsers(dest="command", required=True)
-    register_cli(sub)
+    register(sub)
     run = sub.add_parser("run")
     add_run_options(run)
     return parser
@@ -199,9 +199,7 @@ def test_vampc_view_exit_code_2_on_a_bad_run_dir(tmp_path: Path, capsys: Any) ->
 
     commands = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     if "view" not in commands.choices:
-        pytest.skip(
-            "`vampc view` is not wired into vampc.cli.main yet (vampc.cli.view.register_cli)"
-        )
+        pytest.skip("`vampc view` is not wired into vampc.cli.main yet (vampc.cli.view.register)")
     assert main(["view", str(tmp_path), "--no-open"]) == 2
     err = capsys.readouterr().err
     assert "no trajectory.csv" in err and str(tmp_path) in err
@@ -412,9 +410,9 @@ def test_vampc_view_serves_until_interrupted(
 
     code = (
         "import argparse, sys\n"
-        "from vampc.cli.view import register_cli\n"
+        "from vampc.cli.view import register\n"
         "parser = argparse.ArgumentParser(prog='vampc')\n"
-        "register_cli(parser.add_subparsers(dest='command'))\n"
+        "register(parser.add_subparsers(dest='command'))\n"
         "args = parser.parse_args(sys.argv[1:])\n"
         "sys.exit(args.func(args))\n"
     )

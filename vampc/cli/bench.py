@@ -28,7 +28,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TARGETS", "machine_info", "register_cli", "run_bench"]
+from vampc.cli.common import add_command_parser, add_common_arguments, prepare_output_dir
+
+__all__ = ["TARGETS", "cmd_bench", "machine_info", "register", "run_bench"]
 
 #: Targets of the controllers issue (2-core machines), per scenario name.
 TARGETS: dict[str, dict[str, float]] = {
@@ -227,9 +229,8 @@ def _check_targets(name: str, result: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _cmd(args: argparse.Namespace) -> int:
-    from vampc.cli.main import prepare_output_dir
-
+def cmd_bench(args: argparse.Namespace) -> int:
+    """Run ``vampc bench``; returns the exit code (0)."""
     out = prepare_output_dir(args.out or Path("runs") / "bench")
     result = run_bench(
         args.scenario,
@@ -274,17 +275,20 @@ def _cmd(args: argparse.Namespace) -> int:
     return 0
 
 
-def register_cli(subparsers: Any) -> None:
-    """Add the ``bench`` sub-command."""
-    p = subparsers.add_parser(
+def register(subparsers: Any) -> None:
+    """Add the ``bench`` sub-command.
+
+    Args:
+        subparsers: The object returned by ``ArgumentParser.add_subparsers()``.
+    """
+    p = add_command_parser(
+        subparsers,
         "bench",
         help="time the proposed MPC step (ProxSuite vs IPOPT) and the closed loop",
         description="Time, in one run, the proposed MPC's control step (all SQP iterations, "
         "linearisation included) with ProxSuite and with IPOPT on the same sequence of states "
         "from the reference run, and the whole closed loop. Writes DIR/bench.json.",
     )
-    from vampc.cli.main import add_common_arguments
-
     add_common_arguments(
         p,
         out_default="runs/bench",
@@ -304,4 +308,4 @@ def register_cli(subparsers: Any) -> None:
         help="MPC controller to time (default: %(default)s)",
     )
     p.add_argument("--no-ipopt", action="store_true", help="skip the IPOPT replay")
-    p.set_defaults(func=_cmd)
+    p.set_defaults(func=cmd_bench)

@@ -2,8 +2,8 @@
 
 Writes ``DIR/comparison.json`` (``{"controllers": {name: metrics}}``), one sub-folder per
 controller with its run files (as ``vampc run`` writes them), ``DIR/comparison.md`` (the metrics
-side by side with the values the paper reports, NOTES.md) and, unless ``--no-plots``, the
-comparison figures.
+side by side with the values the paper reports, as docs/paper_notes.md summarises them) and,
+unless ``--no-plots``, the comparison figures.
 """
 
 from __future__ import annotations
@@ -13,13 +13,28 @@ import json
 from pathlib import Path
 from typing import Any
 
+from vampc.cli.common import (
+    EXIT_OK,
+    add_command_parser,
+    add_common_arguments,
+    controller_choices_help,
+    prepare_output_dir,
+    write_run,
+)
 from vampc.errors import ConfigError
 
-__all__ = ["DEFAULT_CONTROLLERS", "PAPER_REPORTED", "comparison_markdown", "register_cli", "run"]
+__all__ = [
+    "DEFAULT_CONTROLLERS",
+    "PAPER_REPORTED",
+    "cmd_compare",
+    "comparison_markdown",
+    "register",
+    "run",
+]
 
 DEFAULT_CONTROLLERS = ("proposed", "classical", "pvfc")
 
-#: Section 5.2 of the paper, as summarised in NOTES.md (qualitative where the paper is).
+#: Section 5.2 of the paper, as summarised in docs/paper_notes.md (qualitative where the paper is).
 PAPER_REPORTED: dict[str, dict[str, str]] = {
     "convergence_time_s": {"proposed": "~0.8", "classical": "~0.75", "pvfc": "~1.25"},
     "force_overshoot_N": {
@@ -73,8 +88,8 @@ def comparison_markdown(scenario_name: str, metrics: dict[str, dict[str, Any]]) 
     lines = [
         f"# Comparison on `{scenario_name}`",
         "",
-        "Measured by `vampc compare`; the paper's values are those of Section 5.2 as NOTES.md "
-        "summarises them (qualitative where the paper is).",
+        "Measured by `vampc compare`; the paper's values are those of Section 5.2 as "
+        "docs/paper_notes.md summarises them (qualitative where the paper is).",
         "",
         "| " + " | ".join(header) + " |",
         "|" + "---|" * len(header),
@@ -100,10 +115,17 @@ def run(
 ) -> dict[str, dict[str, Any]]:
     """Run each controller on the scenario and write the comparison files.
 
+    Args:
+        scenario_path: Scenario file or shipped scenario name (default: the paper scenario).
+        controllers: Registered controller names, each run once.
+        out: Output folder (created).
+        plots: Also draw each run's and the comparison's figures.
+        progress: Show a progress bar per run on stderr.
+        duration_s: Simulated duration of each run, s (default: the scenario's).
+
     Returns:
         The metrics per controller name.
     """
-    from vampc.cli.main import prepare_output_dir, write_run
     from vampc.scenario.load import load_scenario
     from vampc.sim.loop import build_controller, simulate
 
@@ -131,7 +153,8 @@ def run(
     return metrics
 
 
-def _cmd(args: argparse.Namespace) -> int:
+def cmd_compare(args: argparse.Namespace) -> int:
+    """Run ``vampc compare``; returns the exit code (0)."""
     names = [n.strip() for n in args.controllers.split(",") if n.strip()]
     if not names:
         raise ConfigError("--controllers needs at least one controller name")
@@ -149,24 +172,29 @@ def _cmd(args: argparse.Namespace) -> int:
     if not args.quiet:
         print((out / "comparison.md").read_text(encoding="utf-8"))
         print(f"vampc compare: {', '.join(metrics)} -> {out}")
-    return 0
+    return EXIT_OK
 
 
-def register_cli(subparsers: Any) -> None:
-    """Add the ``compare`` sub-command."""
-    p = subparsers.add_parser(
+def register(subparsers: Any) -> None:
+    """Add the ``compare`` sub-command.
+
+    Args:
+        subparsers: The object returned by ``ArgumentParser.add_subparsers()``.
+    """
+    p = add_command_parser(
+        subparsers,
         "compare",
         help="run several controllers on one scenario and tabulate them beside the paper",
         description="Run several controllers (default: proposed, classical, pvfc) on one "
         "scenario. Writes DIR/comparison.json, DIR/comparison.md, one sub-folder per "
         "controller with its run files, and comparison figures.",
     )
-    from vampc.cli.main import add_common_arguments
-
     add_common_arguments(p, out_default="runs/compare")
     p.add_argument(
         "--controllers",
         default=",".join(DEFAULT_CONTROLLERS),
-        help="comma-separated controller names (default: %(default)s)",
+        metavar="NAMES",
+        help=f"comma-separated controller names, each {controller_choices_help()} "
+        "(default: %(default)s)",
     )
-    p.set_defaults(func=_cmd)
+    p.set_defaults(func=cmd_compare)

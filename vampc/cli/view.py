@@ -1,6 +1,6 @@
 """Command-line parts of the Meshcat viewer: ``vampc view`` and ``vampc run --viz / --html``.
 
-``vampc.cli.main`` wires these in: :func:`register_cli` adds the ``view`` sub-command;
+``vampc.cli.main`` wires these in: :func:`register` adds the ``view`` sub-command;
 :func:`add_run_options` adds ``--viz`` and ``--html FILE`` to ``run`` and
 :func:`handle_run_options` acts on them once the run is written. Nothing here imports meshcat
 until one of these options is actually used.
@@ -19,12 +19,14 @@ import math
 from pathlib import Path
 from typing import Any
 
+from vampc.cli.common import EXIT_OK, add_command_parser
+
 __all__ = [
     "RunViewer",
     "add_run_options",
     "cmd_view",
     "handle_run_options",
-    "register_cli",
+    "register",
     "start_run_viewer",
 ]
 
@@ -39,7 +41,7 @@ def _fps(text: str) -> float:
     return value
 
 
-def register_cli(subparsers: Any) -> argparse.ArgumentParser:
+def register(subparsers: Any) -> argparse.ArgumentParser:
     """Add the ``view`` sub-command to ``vampc``'s sub-parsers.
 
     Args:
@@ -48,7 +50,8 @@ def register_cli(subparsers: Any) -> argparse.ArgumentParser:
     Returns:
         The ``view`` parser.
     """
-    view = subparsers.add_parser(
+    view = add_command_parser(
+        subparsers,
         "view",
         help="replay a finished run in Meshcat (live viewer, or a static HTML file)",
         description="Replay a run folder written by `vampc run` (trajectory.csv and "
@@ -74,7 +77,8 @@ def register_cli(subparsers: Any) -> argparse.ArgumentParser:
         "--scenario",
         metavar="FILE",
         default=None,
-        help="scenario YAML of the run (default: RUN_DIR/scenario.yaml)",
+        help="scenario YAML file or shipped scenario name of the run "
+        "(default: RUN_DIR/scenario.yaml)",
     )
     view.add_argument(
         "--fps",
@@ -88,15 +92,17 @@ def register_cli(subparsers: Any) -> argparse.ArgumentParser:
 
 def cmd_view(args: argparse.Namespace) -> int:
     """Run ``vampc view``; returns the exit code (0)."""
+    from vampc.scenario.load import resolve_scenario
     from vampc.viz.meshcat import DEFAULT_FPS, load_run
 
-    scenario, data = load_run(args.run_dir, args.scenario)
+    scenario_file = None if args.scenario is None else resolve_scenario(args.scenario)
+    scenario, data = load_run(args.run_dir, scenario_file)
     options = {"fps": args.fps or DEFAULT_FPS}
     if args.html is not None:
         _write_html(args.html, scenario, data, options, open_browser=not args.no_open)
-        return 0
+        return EXIT_OK
     _serve(scenario, data, options, open_browser=not args.no_open, prog="vampc view")
-    return 0
+    return EXIT_OK
 
 
 def add_run_options(run_parser: argparse.ArgumentParser) -> None:

@@ -1,6 +1,7 @@
 """Load a scenario YAML file and build its parts (robot, camera, features, environment, ...).
 
-``load_scenario(path)`` reads the YAML, validates it into a frozen :class:`ScenarioConfig`
+``load_scenario(path)`` reads the YAML (``path`` is a file or a shipped scenario's name,
+:func:`resolve_scenario`), validates it into a frozen :class:`ScenarioConfig`
 (unknown keys and wrong types are refused with the file and the dotted key), and builds the
 parts. Parts that hold random number generators (camera noise, force sensor) are built anew for
 each run by :meth:`Scenario.build_camera` / :meth:`Scenario.build_force_sensor`, seeded from
@@ -31,6 +32,7 @@ __all__ = [
     "Scenario",
     "default_scenario_path",
     "load_scenario",
+    "resolve_scenario",
     "scenario_from_config",
     "shipped_scenarios",
 ]
@@ -53,6 +55,37 @@ def shipped_scenarios() -> list[Path]:
 def default_scenario_path() -> Path:
     """The shipped two-link paper scenario (Section 5)."""
     return _scenario_dir() / "two_link_paper.yaml"
+
+
+def resolve_scenario(name_or_path: str | Path | None) -> Path:
+    """The scenario file meant by a path or by a shipped scenario's name.
+
+    An existing file wins; otherwise a bare name (``ur5_table`` or ``ur5_table.yaml``, no folder)
+    is looked up among :func:`shipped_scenarios`.
+
+    Args:
+        name_or_path: A scenario file, a shipped scenario name, or None for the shipped two-link
+            paper scenario.
+
+    Returns:
+        The scenario file (not necessarily absolute).
+
+    Raises:
+        ConfigError: If neither a file nor a shipped name matches; the message lists the names.
+    """
+    if name_or_path is None:
+        return default_scenario_path()
+    file = Path(name_or_path)
+    if file.is_file():
+        return file
+    if file.parent == Path(".") and file.suffix in ("", ".yaml"):
+        shipped = _scenario_dir() / f"{file.stem}.yaml"
+        if shipped.is_file():
+            return shipped
+    names = ", ".join(p.stem for p in shipped_scenarios())
+    raise ConfigError(
+        f"scenario file not found, nor a shipped scenario name (shipped: {names})", file=file
+    )
 
 
 def _rotation_rpy(rpy_rad: tuple[float, float, float]) -> FloatArray:
@@ -448,7 +481,8 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     """Load and build a scenario YAML file.
 
     Args:
-        path: The scenario file; None for the shipped two-link paper scenario.
+        path: The scenario file, or a shipped scenario's name (``ur5_table``); None for the
+            shipped two-link paper scenario.
 
     Returns:
         The built scenario.
@@ -457,12 +491,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         ConfigError: For a missing or unreadable file, YAML that does not parse, unknown keys,
             wrong types or inconsistent values, naming the file and the key.
     """
-    file = Path(path) if path is not None else default_scenario_path()
-    if not file.is_file():
-        raise ConfigError(
-            "scenario file not found" + ("" if file.suffix else " (did you mean a .yaml file?)"),
-            file=file,
-        )
+    file = resolve_scenario(path)
     try:
         text = file.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as e:
