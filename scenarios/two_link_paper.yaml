@@ -1,4 +1,4 @@
-# Section 5 of the paper, as ../shared/paper/NOTES.md reads it (see docs/theory.md).
+# Section 5 of the paper, as docs/paper_notes.md reads it (see docs/theory.md).
 name: two_link_paper
 description: "Paper Section 5: planar two-link arm, eye-to-hand camera, 10 N against a wall at x = 1.5 m"
 
@@ -17,7 +17,7 @@ camera:                                    # Section 5.1: f = 10 mm, 100 px/mm -
   resolution_px: [1280, 720]
   focal_length_mm: 10.0
   pixels_per_mm: 100.0
-  principal_point_px: [0.0, 0.0]           # NOTES.md: the only reading that keeps P1 in the image
+  principal_point_px: [0.0, 0.0]           # docs/paper_notes.md: only this keeps P1 in the image
   frame_rate_Hz: 50.0
   eye_to_hand:
     position_world_m: [0.0, 0.0, -2.0]     # looks along +z at the x-y plane, depth 2 m

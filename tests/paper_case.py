@@ -1,4 +1,4 @@
-"""The paper's two-link case (NOTES.md), shared by the controller tests.
+"""The paper's two-link case (docs/paper_notes.md), shared by the controller tests.
 
 Camera at (0, 0, -2) m with identity rotation, f = 1000 px, c = (0, 0), 1280 x 720; one
 feature point at the ``tool`` frame; the wall x = 1.5 m (k = 1e4 N/m, mu = 0.57); and the
@@ -18,13 +18,20 @@ from vampc.model.references import DesiredPath, ForceCommand, PathPhase
 from vampc.model.robot import RobotModel
 
 Q_START = np.array([np.pi / 3, -np.pi / 3])
+#: Elbow-down configuration with the tool at P1 = (1.5, 0.4) m, on the wall x = 1.5 m, rad
+#: (docs/paper_notes.md, "Section 5 geometry"); :func:`paper_camera` sees it at (750, 200) px.
+Q_P1 = np.array([0.7293, -1.0687])
+Q_P1.setflags(write=False)  # shared by several test modules: copy before modifying
 DIRECTION = np.array([1.0, 0.0, 0.0])
 #: Desired end-effector pose at P1 = (1.5, 0.4) m, on the wall.
 P1_POSE = np.array([[1, 0, 0, 1.5], [0, 1, 0, 0.4], [0, 0, 1, 0], [0, 0, 0, 1.0]])
 
 
 def paper_camera() -> PinholeCamera:
-    """Camera of NOTES.md: at (0, 0, -2) m, identity rotation, f = 1000 px, c = 0, 1280 x 720."""
+    """The camera of docs/paper_notes.md: at (0, 0, -2) m, identity rotation, f = 1000 px, c = 0.
+
+    1280 x 720 px.
+    """
     pose = np.eye(4)
     pose[:3, 3] = (0.0, 0.0, -2.0)
     return PinholeCamera(

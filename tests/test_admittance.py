@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import paper_case
 import pytest
-from paper_case import paper_camera
+from paper_case import Q_P1, paper_camera
 
 from vampc.controllers.admittance import (
     AdmittanceParams,
@@ -24,8 +24,6 @@ from vampc.model.references import DesiredPath, PathPhase
 from vampc.model.robot import RobotModel
 
 TWO_LINK_URDF = Path(__file__).resolve().parents[1] / "robots" / "two_link" / "two_link.urdf"
-# Elbow-down configuration with the tool at P1 = (1.5, 0.4) m, on the wall x = 1.5 m (NOTES.md).
-Q_P1 = np.array([0.7293, -1.0687])
 DIRECTION_X = paper_case.DIRECTION
 DT_S = 1e-3  # force-sensor period of Section 5
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 import pytest
+from paper_case import Q_P1
 
 from vampc.errors import CameraError, RobotModelError
 from vampc.model.camera import (
@@ -16,7 +17,8 @@ from vampc.model.camera import (
 )
 from vampc.model.robot import RobotModel
 
-# The paper's camera (Section 5, NOTES.md): 10 mm x 100 px/mm, 1280 x 720, principal point (0, 0).
+# The paper's camera (Section 5, docs/paper_notes.md): 10 mm x 100 px/mm, 1280 x 720, principal
+# point (0, 0).
 PAPER_INTRINSICS = CameraIntrinsics.from_focal_length_mm(10.0, 100.0, 1280, 720, 0.0, 0.0)
 
 
@@ -132,7 +134,8 @@ def test_paper_projection() -> None:
     np.testing.assert_allclose(depths, [2.0, 2.0])
     assert camera.in_image(pixels).tolist() == [True, True]
     assert camera.in_image(pixels.reshape(-1)).tolist() == [True, True]
-    # With the principal point at the image centre, P1 falls outside the image (NOTES.md).
+    # With the principal point at the image centre, P1 falls outside the image
+    # (docs/paper_notes.md).
     centred = PinholeCamera(
         CameraIntrinsics.from_focal_length_mm(10.0, 100.0, 1280, 720),
         transform_camera_to_world=_transform(np.eye(3), np.array([0.0, 0.0, -2.0])),
@@ -292,8 +295,8 @@ def test_two_link_eye_to_hand(two_link: RobotModel) -> None:
     q0 = np.array([np.pi / 3, -np.pi / 3])
     np.testing.assert_allclose(features.features(q0), [650.0, 1000 * np.sqrt(3) / 4], atol=1e-9)
     np.testing.assert_allclose(features.depths(q0), [2.0])
-    # P1 = (1.5, 0.4) m at q = (0.7293, -1.0687) rad (NOTES.md) -> (750, 200) px.
-    np.testing.assert_allclose(features.features([0.7293, -1.0687]), [750.0, 200.0], atol=0.1)
+    # P1 = (1.5, 0.4) m at Q_P1 (docs/paper_notes.md) -> (750, 200) px.
+    np.testing.assert_allclose(features.features(Q_P1), [750.0, 200.0], atol=0.1)
     rng = np.random.default_rng(0)
     for _ in range(5):
         q = rng.uniform(-np.pi, np.pi, 2)
@@ -303,7 +306,7 @@ def test_two_link_eye_to_hand(two_link: RobotModel) -> None:
 
 def test_desired_eye_to_hand(two_link: RobotModel) -> None:
     features = PointFeatures(_paper_camera(), two_link, np.zeros(3), "tool")
-    q = np.array([0.7293, -1.0687])
+    q = Q_P1
     rotation, position = two_link.frame_placement(q, "tool")
     np.testing.assert_allclose(
         features.desired(_transform(rotation, position)), features.features(q), atol=1e-9

@@ -30,7 +30,10 @@ def _states(robot: RobotModel, seed: int = 0) -> list[tuple[np.ndarray, np.ndarr
 
 
 def _paper_camera() -> PinholeCamera:
-    """NOTES.md: camera at (0, 0, -2) m looking along +z, f = 1000 px, c = (0, 0), 1280 x 720."""
+    """The camera of docs/paper_notes.md: at (0, 0, -2) m looking along +z, f = 1000 px, c = 0.
+
+    1280 x 720 px.
+    """
     transform_camera_to_world = np.eye(4)
     transform_camera_to_world[:3, 3] = (0.0, 0.0, -2.0)
     intrinsics = CameraIntrinsics(1000.0, 1000.0, 0.0, 0.0, 1280, 720)
@@ -123,7 +126,7 @@ def test_eye_to_hand_features_two_link(two_link: RobotModel, two_link_casadi: Ca
         _close(model.features(q), features.features(q), atol=TOL)
         _close(model.depths(q), features.depths(q), atol=TOL)
         _close(model.jacobian(q), features.jacobian(q), atol=TOL)
-    # NOTES.md: the start q(0) = (pi/3, -pi/3) projects to (650, 433) px.
+    # docs/paper_notes.md: the start q(0) = (pi/3, -pi/3) projects to (650, 433) px.
     s0 = np.array(model.features(np.array([np.pi / 3, -np.pi / 3]))).ravel()
     np.testing.assert_allclose(s0[:2], [650.0, 433.0127], atol=1e-3)
 

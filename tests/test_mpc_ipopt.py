@@ -1,15 +1,14 @@
 """IPOPT reference solver of the MPC programme (docs/mpc.md), and the SQP against it.
 
-The two-link reference case is the paper's Section 5 as NOTES.md reads it: camera at (0, 0, -2) m
-with the identity rotation, f = 1000 px, c = (0, 0), 1280 x 720 px, one feature point at the tool
-tip, a wall at x = 1.5 m (normal -x, K = 10000 N/m), torque limit 20 Nm, acceleration limit
-5 rad/s^2, force command along +x.
+The two-link reference case is the paper's Section 5 as docs/paper_notes.md reads it: camera at
+(0, 0, -2) m with the identity rotation, f = 1000 px, c = (0, 0), 1280 x 720 px, one feature point
+at the tool tip, a wall at x = 1.5 m (normal -x, K = 10000 N/m), torque limit 20 Nm,
+acceleration limit 5 rad/s^2, force command along +x.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import statistics
 
 import numpy as np
 import pytest
@@ -290,17 +289,26 @@ def test_ipopt_implements_protocol(ipopt_two_link: IpoptSolver):
     assert ipopt_two_link.mode == "nlp" and ipopt_two_link.name == "ipopt"
 
 
-def test_ipopt_solve_time_two_link(
+#: Most IPOPT iterations of a cold solve of a TWO_LINK_STATES state (15 to 28 measured; a
+#: regression bound, not a target).
+COLD_ITERATIONS_MAX = 40
+
+
+def test_ipopt_warm_start_saves_iterations_two_link(
     two_link_context: ControllerContext, ipopt_two_link: IpoptSolver
 ):
-    """Median wall time of warm-started solves (reported; generous bound against regressions)."""
-    times = []
+    """Warm-started from its own solution (primal and duals), IPOPT finds the same optimum in
+    fewer iterations than from zeros. Iteration counts, not wall time: `vampc bench` times the
+    solves (docs/performance.md)."""
     for state in TWO_LINK_STATES:
         stage = _stage(two_link_context, state)
         ipopt_two_link.reset()
-        first = ipopt_two_link.solve(stage)
-        times.append(ipopt_two_link.solve(stage, initial_guess=first.u).solve_time_ms)
-    assert statistics.median(times) < 200.0
+        cold = ipopt_two_link.solve(stage)
+        warm = ipopt_two_link.solve(stage, initial_guess=cold.u)
+        assert cold.converged and warm.converged, state.name
+        assert 0 < cold.sqp_iterations <= COLD_ITERATIONS_MAX, (state.name, cold.sqp_iterations)
+        assert warm.sqp_iterations < cold.sqp_iterations, (state.name, warm.sqp_iterations)
+        assert warm.cost == pytest.approx(cold.cost, rel=COST_RTOL), state.name
 
 
 # --------------------------------------------------------------------------------------------

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from paper_case import DIRECTION, Q_START, paper_features, paper_wall
+from paper_case import DIRECTION, Q_P1, Q_START, paper_features, paper_wall
 from ur5_case import ur5_eye_to_hand_features
 
 from vampc.controllers.mpc.prediction import (
@@ -20,7 +20,6 @@ from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
 from vampc.model.contact import Environment
 from vampc.model.robot import RobotModel
 
-Q_P1 = np.array([0.7293, -1.0687])  # tip at P1 = (1.5, 0.4) m, on the wall (NOTES.md)
 MPC_TIMES_S = (0.02, 0.04, 0.06, 0.08)  # the controller's MPC times inside the first interval
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from paper_case import DIRECTION, Q_START, paper_context, paper_features
+from paper_case import DIRECTION, Q_P1, Q_START, paper_context, paper_features
 from proxsuite import proxqp
 from scipy.optimize import minimize
 from ur5_case import ur5_eye_to_hand_features
@@ -286,7 +286,7 @@ def test_sqp_matches_the_ipopt_reference(two_link_ctx: ControllerContext, progra
     ipopt = IpoptSolver(two_link_ctx, prog)
     robot = two_link_ctx.robot
     # In contact at P1 with 8 N measured, moving into the wall, a 10 N bound (+ delta_f).
-    q_wall = np.array([0.7293, -1.0687])
+    q_wall = Q_P1
     dq_wall = np.linalg.solve(robot.ee_jacobian(q_wall)[:2], np.array([0.02, 0.01]))
     contact = MPCStage(
         **{

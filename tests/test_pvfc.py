@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_admittance import DIRECTION_X, Q_P1, make_obs, paper_context
+from paper_case import Q_P1
+from test_admittance import DIRECTION_X, make_obs, paper_context
 
 from vampc.controllers.base import CONTROLLERS, ControllerContext, ControlOutput, make_controller
 from vampc.controllers.ibvs import IBVSController

@@ -39,7 +39,7 @@ def eq29(q: np.ndarray, dq: np.ndarray) -> dict[str, np.ndarray]:
     p1 = M2 * L1 * LC2 * np.sin(q2)
     p2 = M1 * LC1 + M2 * L1
     p3 = M2 * LC2
-    # Second row of C corrected to [+p1 dq1, 0] (NOTES.md, "Section 5 geometry").
+    # Second row of C corrected to [+p1 dq1, 0] (docs/paper_notes.md, "Section 5 geometry").
     c = np.array([[-p1 * dq[1], -p1 * (dq[0] + dq[1])], [p1 * dq[0], 0.0]])
     g = np.array([p2 * G * np.cos(q1) + p3 * G * np.cos(qs), p3 * G * np.cos(qs)])
     jac = np.array(

@@ -63,7 +63,7 @@ class CameraIntrinsics:
         fx_px: Focal length along the image x axis (focal length / pixel width), px; > 0.
         fy_px: Focal length along the image y axis, px; > 0.
         cx_px: Principal point, image x coordinate, px (any finite value; the paper's Section 5
-            reads as ``cx = cy = 0``, see paper NOTES).
+            reads as ``cx = cy = 0``, see docs/paper_notes.md).
         cy_px: Principal point, image y coordinate, px.
         width_px: Image width, px; a positive integer.
         height_px: Image height, px; a positive integer.

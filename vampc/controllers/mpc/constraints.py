@@ -187,8 +187,8 @@ class AccelerationBox(MPCConstraint):
 class TorqueLimits(MPCConstraint):
     """T: ``T_min + m_T <= M u_i + C dq_i + G + J^T f_i <= T_max - m_T``, i = 0 .. N_p - 1.
 
-    Eq. 24-25 in exact linear form for a non-diagonal M (NOTES.md). Step 0 is hard; steps >= 1
-    are soft if ``soft_beyond_first``.
+    Eq. 24-25 in exact linear form for a non-diagonal M (docs/paper_notes.md). Step 0 is hard;
+    steps >= 1 are soft if ``soft_beyond_first``.
 
     Args:
         torque_limit_Nm: Symmetric limits T_max = -T_min per joint, N m, shape (n,).
