@@ -35,6 +35,7 @@ if TYPE_CHECKING:
         make_controller,
         register_controller,
     )
+    from vampc.controllers.mpc.problem import MPCStage
     from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
     from vampc.model.contact import ContactPlane, Environment, ForceSensor
     from vampc.model.references import DesiredPath, ForceCommand, PathPhase
@@ -60,6 +61,7 @@ _LAZY: dict[str, str] = {
     "controller_names": "vampc.controllers.base",
     "make_controller": "vampc.controllers.base",
     "register_controller": "vampc.controllers.base",
+    "MPCStage": "vampc.controllers.mpc.problem",
     "compute_metrics": "vampc.analysis.metrics",
     "DesiredPath": "vampc.model.references",
     "ForceCommand": "vampc.model.references",
@@ -89,6 +91,7 @@ __all__ = [
     "ForceSensor",
     "JointLimits",
     "Log",
+    "MPCStage",
     "Observation",
     "PathPhase",
     "PinholeCamera",
