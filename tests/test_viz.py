@@ -79,11 +79,11 @@ def shots(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _view_parser() -> argparse.ArgumentParser:
-    from vampc.cli.view import add_run_options, register_cli
+    from vampc.cli.view import add_run_options, register
 
     parser = argparse.ArgumentParser(prog="vampc")
     sub = parser.add_subparsers(dest="command", required=True)
-    register_cli(sub)
+    register(sub)
     run = sub.add_parser("run")
     add_run_options(run)
     return parser
@@ -459,9 +459,9 @@ def test_vampc_view_serves_until_interrupted(
 
     code = (
         "import argparse, sys\n"
-        "from vampc.cli.view import register_cli\n"
+        "from vampc.cli.view import register\n"
         "parser = argparse.ArgumentParser(prog='vampc')\n"
-        "register_cli(parser.add_subparsers(dest='command'))\n"
+        "register(parser.add_subparsers(dest='command'))\n"
         "args = parser.parse_args(sys.argv[1:])\n"
         "sys.exit(args.func(args))\n"
     )
