@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -28,6 +29,8 @@ TWO_LINK_URDF = Path(__file__).resolve().parents[1] / "robots" / "two_link" / "t
 Q_P1 = np.array([0.7293, -1.0687])
 DIRECTION_X = paper_case.DIRECTION
 DT_S = 1e-3  # force-sensor period of Section 5
+#: The paper's literal reading of Eq. 15: K_S = the environment's 10000 N/m (docs/theory.md).
+LITERAL = AdmittanceParams(stiffness_N_per_m=10000.0)
 
 
 def paper_context(points_tool_m: np.ndarray | None = None) -> ControllerContext:
@@ -137,10 +140,10 @@ def test_negative_error_moves_away(ctx: ControllerContext) -> None:
 @pytest.mark.parametrize(
     "params",
     [
-        AdmittanceParams(ki_per_s=0.0, kd_s=0.0),  # paper's K_S, K_D: tau = 57 us
-        AdmittanceParams(ki_per_s=0.0, kd_s=0.0, damping_Ns_per_m=500.0),  # tau = 50 ms
-        AdmittanceParams(ki_per_s=0.0, kd_s=0.0, damping_Ns_per_m=0.0),  # static spring
-        AdmittanceParams(ki_per_s=0.0, kd_s=0.0, damping_Ns_per_m=200.0, mass_kg=2.0),
+        replace(LITERAL, ki_per_s=0.0, kd_s=0.0),  # paper's K_S, K_D: tau = 57 us
+        replace(LITERAL, ki_per_s=0.0, kd_s=0.0, damping_Ns_per_m=500.0),  # tau = 50 ms
+        replace(LITERAL, ki_per_s=0.0, kd_s=0.0, damping_Ns_per_m=0.0),  # static spring
+        replace(LITERAL, ki_per_s=0.0, kd_s=0.0, damping_Ns_per_m=200.0, mass_kg=2.0),
     ],
 )
 def test_discrete_steady_state_matches_continuous(
@@ -159,7 +162,7 @@ def test_discrete_steady_state_matches_continuous(
 
 def test_discrete_step_is_exact_first_order(ctx: ControllerContext) -> None:
     """K_M = 0: the step response is the exact sampled exponential of Eq. 17."""
-    params = AdmittanceParams(ki_per_s=0.0, kd_s=0.0, damping_Ns_per_m=500.0)
+    params = replace(LITERAL, ki_per_s=0.0, kd_s=0.0, damping_Ns_per_m=500.0)
     adm = VisualAdmittance(ctx, params)
     obs = make_obs(ctx, Q_P1, (0.0, 0.0, 0.0), 10.0)
     u = np.array([adm.update(obs, DT_S)[0] for _ in range(100)])
@@ -170,7 +173,7 @@ def test_discrete_step_is_exact_first_order(ctx: ControllerContext) -> None:
 
 def test_image_space_model_equals_cartesian_admittance() -> None:
     """K^_S^+ f_pumi (Eq. 15-16) = J_s J^+ F / k_S, also with 2 points (m = 4 > n = 2)."""
-    params = AdmittanceParams()
+    params = LITERAL
     for points in (np.zeros((1, 3)), np.array([[0.0, 0.0, 0.0], [0.05, 0.02, 0.0]])):
         c = paper_context(points)
         mats = admittance_matrices(c.robot, c.features, Q_P1, params)
@@ -207,9 +210,9 @@ def test_translation_image_map_against_finite_differences(ctx: ControllerContext
 
 def test_literal_reading_is_hopelessly_slow(ctx: ControllerContext) -> None:
     """Paper gains, k_S = 10000 N/m in K^_S: F_e = F_v, tau = (1 + K_p)/K_i ~ 1670 s."""
-    _, force = ideal_loop(ctx, AdmittanceParams(), 2.0)
+    _, force = ideal_loop(ctx, LITERAL, 2.0)
     assert force[-1] < 0.02  # of the 10 N commanded, after the 2 s the command lasts
-    p = AdmittanceParams()
+    p = LITERAL
     expected = 10.0 - 10.0 / (1 + p.kp) * np.exp(-2.0 * p.ki_per_s / (1 + p.kp))
     assert force[-1] == pytest.approx(expected, rel=0.05)
 
@@ -247,25 +250,30 @@ def test_bad_dt(ctx: ControllerContext, dt: float) -> None:
 
 
 @pytest.mark.parametrize(
-    ("change", "match"),
+    ("change", "key", "match"),
     [
-        ({"kp": -1.0}, "kp.*must be >= 0"),
-        ({"ki_per_s": float("nan")}, "ki_per_s.*must be finite"),
-        ({"kd_s": "a"}, "kd_s.*must be a number"),
-        ({"stiffness_N_per_m": -5.0}, "stiffness_N_per_m.*must be >= 0"),
-        ({"mass_kg": -1.0}, "mass_kg.*must be >= 0"),
-        ({"integral_limit_Ns": 0.0}, "integral_limit_Ns.*must be > 0"),
-        ({"stiffness_N_per_m": 0.0, "damping_Ns_per_m": 0.0}, "needs stiffness_N_per_m > 0"),
+        ({"kp": -1.0}, "kp", "must be >= 0"),
+        ({"ki_per_s": float("nan")}, "ki_per_s", "must be >= 0 \\(and finite\\)"),
+        ({"kd_s": "a"}, "kd_s", "valid number"),
+        ({"kp": True}, "kp", "valid number"),
+        ({"stiffness_N_per_m": -5.0}, "stiffness_N_per_m", "must be >= 0"),
+        ({"mass_kg": -1.0}, "mass_kg", "must be >= 0"),
+        ({"integral_limit_Ns": 0.0}, "integral_limit_Ns", "must be a finite number > 0"),
+        ({"damping_Ns_per_m": 0.0}, "damping_Ns_per_m", "needs stiffness_N_per_m > 0"),
+        ({"gain": 1.0}, "gain", "unknown parameter 'gain'; expected one of: kp, ki_per_s"),
     ],
 )
-def test_params_validation(change: dict, match: str) -> None:
-    with pytest.raises(ConfigError, match=match):
+def test_params_validation(change: dict, key: str, match: str) -> None:
+    with pytest.raises(ConfigError, match=match) as info:
         replace(AdmittanceParams(), **change)
+    assert info.value.key == key
 
 
-def test_paper_defaults() -> None:
+def test_defaults() -> None:
+    """The paper's gains; K_S = 0 by default, the pure-damper reading (docs/theory.md)."""
     p = AdmittanceParams()
     assert (p.kp, p.ki_per_s, p.kd_s) == (5e-4, 6e-4, 2e-5)
-    assert (p.stiffness_N_per_m, p.damping_Ns_per_m, p.mass_kg) == (10000.0, 0.57, 0.0)
+    assert (p.stiffness_N_per_m, p.damping_Ns_per_m, p.mass_kg) == (0.0, 0.57, 0.0)
     assert p.integral_limit_Ns is None
-    assert p.time_constant_s == pytest.approx(57e-6)
+    assert p.time_constant_s == math.inf
+    assert LITERAL.time_constant_s == pytest.approx(57e-6)

@@ -154,9 +154,11 @@ def test_held_frame_is_corrected_with_the_jacobian(paper_scenario: Scenario) -> 
 @pytest.mark.parametrize(
     "name", ["kp_per_s2", "kv_per_s", "null_space_damping_per_s", "damping_px"]
 )
-def test_negative_gains_are_refused(name: str) -> None:
-    with pytest.raises(ConfigError, match=r"must be >= 0"):
-        IBVSParams(**{name: -1.0})
+def test_negative_or_nan_gains_are_refused(name: str) -> None:
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match=r"must be >= 0 \(and finite\)") as info:
+            IBVSParams(**{name: bad})
+        assert info.value.key == name
 
 
 def test_controller_class() -> None:

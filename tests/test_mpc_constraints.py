@@ -20,7 +20,7 @@ from vampc.controllers.mpc.constraints import (
 from vampc.controllers.mpc.prediction import Predictor
 from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
 from vampc.controllers.mpc.substeps import force_substep_schedule
-from vampc.errors import ControllerError
+from vampc.errors import ConfigError, ControllerError
 from vampc.model.robot import RobotModel
 
 
@@ -80,8 +80,9 @@ def test_torque_rows_are_the_predicted_torques_with_hard_first_step(setup) -> No
     assert rows.violation()[0] > 0.0
     hard = TorqueLimits(np.full(2, 20.0), 0.0, 6, pred.n_u, soft_beyond_first=False)
     assert not hard.rows.soft.any()
-    with pytest.raises(ControllerError, match="leaves no room"):
+    with pytest.raises(ConfigError, match="leaves no room") as info:
         TorqueLimits(np.full(2, 20.0), 25.0, 6, pred.n_u)
+    assert info.value.key == "torque_margin_Nm"
 
 
 def test_image_bounds_rows(setup) -> None:
@@ -111,8 +112,9 @@ def test_force_limit_rows_and_their_deactivation(setup) -> None:
     lin.has_force_model = False
     rows = force.linearise(lin, stage)
     assert np.all(rows.upper == np.inf) and np.all(rows.jacobian == 0.0)
-    with pytest.raises(ControllerError, match="k_fm_N_per_m must be > 0"):
-        ForceLimit(0.0, 6, pred.n_u)
+    with pytest.raises(ConfigError, match="finite number > 0") as info:  # the programme's check
+        MPCProgramme(k_fm_N_per_m=0.0)
+    assert info.value.key == "k_fm_N_per_m"
 
 
 def test_force_limit_rows_at_the_substeps(setup) -> None:
@@ -162,8 +164,9 @@ def test_terminal_row_is_the_linearised_norm(setup) -> None:
     at_ref = MPCStage(**{**stage.__dict__, "reference_features_px": lin.s[1:].copy()})
     rows = term.linearise(lin, at_ref)
     assert rows.value[0] == 0.0 and not rows.jacobian.any()
-    with pytest.raises(ControllerError, match="terminal_tolerance_px must be > 0"):
-        TerminalFeature(0.0, pred.n_u)
+    with pytest.raises(ConfigError, match="finite number > 0") as info:  # the programme's check
+        MPCProgramme(terminal_tolerance_px=0.0)
+    assert info.value.key == "terminal_tolerance_px"
 
 
 def test_joint_limit_rows_are_exactly_linear(setup) -> None:

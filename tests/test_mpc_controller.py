@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -9,8 +10,21 @@ import pytest
 from paper_case import DIRECTION, Q_START, paper_context
 
 import vampc.controllers.mpc.controller as mpc_controller
-from vampc.controllers.base import CONTROLLERS, ControllerContext, Observation, make_controller
-from vampc.controllers.mpc.controller import ClassicalMPC, MPCControllerParams, ProposedMPC
+from vampc.controllers.admittance import AdmittanceParams
+from vampc.controllers.base import (
+    CONTROLLERS,
+    ControllerContext,
+    Observation,
+    make_controller,
+    parse_params,
+)
+from vampc.controllers.mpc.controller import (
+    ClassicalMPC,
+    MPCControllerParams,
+    MPCStep,
+    ProposedMPC,
+)
+from vampc.controllers.mpc.problem import MPCProgramme, MPCProgrammeParams, SQPSettings
 from vampc.controllers.torque_generator import TorqueGenerator
 from vampc.errors import ConfigError, ControllerError
 from vampc.model.robot import RobotModel
@@ -43,46 +57,156 @@ def observe(ctx: ControllerContext, t: float, q, dq, force=(0.0, 0.0, 0.0), new_
 
 def test_registered_and_built_by_name(context: ControllerContext) -> None:
     assert CONTROLLERS["proposed"] is ProposedMPC and CONTROLLERS["classical"] is ClassicalMPC
-    ctrl = make_controller("proposed", context, {"horizon_steps": 6, "mode": "rti"})
-    assert isinstance(ctrl, ProposedMPC) and ctrl.solver.mode == "rti"
+    ctrl = make_controller("proposed", context, {"horizon_steps": 6, "sqp": {"mode": "sqp"}})
+    assert isinstance(ctrl, ProposedMPC) and ctrl.solver.mode == "sqp"
     assert ctrl.rate_Hz == context.plant_rate_Hz and ctrl.mpc_period_s == pytest.approx(0.02)
     classical = make_controller("classical", context)
+    assert classical.solver.mode == "rti"  # the default
     assert "torque" not in classical.solver.families
     assert "force" not in classical.solver.families
     assert {"torque", "force"} <= set(ctrl.solver.families)
     assert mpc_controller.SOLVERS == ("proxsuite", "ipopt")
 
 
+def test_parameters_nest_and_build_the_programme(context: ControllerContext) -> None:
+    """Programme keys at the top level, the admittance and the SQP nested (mapping or object)."""
+    values = {
+        "horizon_steps": 5,
+        "control_horizon_steps": 4,
+        "force_tolerance_N": 0.25,
+        "rate_Hz": 25,
+        "admittance": {"kp": 1e-3, "stiffness_N_per_m": 100.0},
+        "sqp": {"mode": "sqp", "max_iterations": 4, "step_tolerance_rad_s2": 1e-4},
+    }
+    params = parse_params(MPCControllerParams, values, where="controller.params.proposed")
+    assert params.admittance == AdmittanceParams(kp=1e-3, stiffness_N_per_m=100.0)
+    assert params.sqp == SQPSettings(mode="sqp", max_iterations=4, step_tolerance_rad_s2=1e-4)
+    ctrl = ProposedMPC(context, params)
+    assert ctrl.admittance is not None and ctrl.admittance.params is params.admittance
+    assert ctrl.solver.settings == params.sqp
+    prog = ctrl.programme
+    assert (prog.horizon_steps, prog.control_horizon_steps) == (5, 4)
+    assert prog.force_tolerance_N == 0.25
+    # The structure is the controller's: every family, the MPC times (40 ms) in the first interval.
+    assert prog.torque_limits and prog.force_limit
+    assert prog.force_first_interval_times_s == pytest.approx((0.04, 0.08))
+    classical = ClassicalMPC(context, params).programme
+    assert not classical.torque_limits and not classical.force_limit
+    off = parse_params(MPCControllerParams, {"admittance": None}, where="controller.params")
+    assert ProposedMPC(context, off).admittance is None
+
+
+def test_each_parameter_has_one_default() -> None:
+    """The nested defaults are those of the nested classes; the programme's are the controller's."""
+    params = MPCControllerParams()
+    assert params.admittance == AdmittanceParams() and params.sqp == SQPSettings()
+    assert params.admittance.stiffness_N_per_m == 0.0 and params.sqp.mode == "rti"
+    programme = params.programme(torque_and_force=True)
+    defaults = MPCProgrammeParams()
+    for f in fields(MPCProgrammeParams):
+        assert getattr(programme, f.name) == getattr(defaults, f.name) == getattr(params, f.name)
+    assert MPCProgramme().torque_margin_Nm == params.torque_margin_Nm == 0.5
+    # No field of a nested class is repeated at the top level, and none of the structure.
+    top = {f.name for f in fields(MPCControllerParams)}
+    for nested in (AdmittanceParams, SQPSettings):
+        assert not top & {f.name for f in fields(nested)}
+    assert not top & {"torque_limits", "force_limit", "force_first_interval_times_s"}
+
+
 @pytest.mark.parametrize(
     ("values", "key", "match"),
     [
-        ({"horizon_steps": 0}, "horizon_steps", "integer >= 1"),
+        ({"horizon_steps": 0}, "horizon_steps", "greater than or equal to 1"),
         ({"control_horizon_steps": 7}, "control_horizon_steps", "must not exceed"),
-        ({"rate_Hz": -1.0}, "rate_Hz", "finite and > 0"),
-        ({"q_u": float("nan")}, "q_u", "finite and >= 0"),
-        ({"solver": "osqp"}, "solver", "unknown solver"),
-        ({"mode": "fast"}, "mode", "'sqp' or 'rti'"),
-        ({"solver": "ipopt", "mode": "rti"}, "mode", "ProxSuite SQP mode"),
-        ({"admittance_kp": -1.0}, "admittance_kp", ">= 0"),
-        ({"force_substeps": 0}, "force_substeps", "integer >= 1"),
-        ({"force_substeps": 2.0}, "force_substeps", "integer >= 1"),
+        ({"rate_Hz": -1.0}, "rate_Hz", "finite number > 0"),
+        ({"q_u": float("nan")}, "q_u", "must be >= 0 \\(and finite\\)"),
+        ({"q_x": 0.0, "q_u": 0.0}, "q_u", "must not both be 0"),
+        ({"solver": "osqp"}, "solver", "'proxsuite' or 'ipopt'"),
+        ({"sqp": {"mode": "fast"}}, "sqp.mode", "'sqp' or 'rti'"),
+        ({"sqp": {"max_iterations": 0}}, "sqp.max_iterations", "greater than or equal to 1"),
+        ({"sqp": {"tolerance": 1.0}}, "sqp.tolerance", "expected one of: mode, max_iterations"),
+        ({"admittance": {"kp": -1.0}}, "admittance.kp", ">= 0"),
+        ({"admittance": {"damping_Ns_per_m": 0.0}}, "admittance.damping_Ns_per_m", "needs"),
+        ({"admittance": True}, "admittance", "'admittance: true' was replaced"),
+        ({"force_substeps": 0}, "force_substeps", "greater than or equal to 1"),
+        ({"force_substeps": 2.0}, "force_substeps", "valid integer"),
+        ({"soft_torque_beyond_first": "yes"}, "soft_torque_beyond_first", "valid boolean"),
     ],
 )
 def test_params_are_validated(values, key, match) -> None:
     with pytest.raises(ConfigError, match=match) as info:
         MPCControllerParams(**values)
     assert info.value.key == key
+    # The same check, with the dotted key, through the mapping of a scenario.
+    with pytest.raises(ConfigError, match=match) as info:
+        parse_params(MPCControllerParams, values, where="controller.params.proposed")
+    assert info.value.key == f"controller.params.proposed.{key}"
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ("mode", "sqp.mode"),
+        ("sqp_max_iterations", "sqp.max_iterations"),
+        ("sqp_tolerance_rad_s2", "sqp.step_tolerance_rad_s2"),
+        ("admittance_kp", "admittance.kp"),
+        ("admittance_stiffness_N_per_m", "admittance.stiffness_N_per_m"),
+        ("admittance_integral_limit_Ns", "admittance.integral_limit_Ns"),
+    ],
+)
+def test_an_old_flat_key_names_its_new_place(old: str, new: str) -> None:
+    where = "controller.params.proposed"
+    with pytest.raises(ConfigError) as info:
+        parse_params(MPCControllerParams, {old: 1.0}, where=where)
+    assert info.value.key == f"{where}.{old}"
+    assert str(info.value) == f"key '{where}.{old}': was moved: use {where}.{new}"
+    # Every moved key's new place exists.
+    head, _, leaf = new.partition(".")
+    nested = {"sqp": SQPSettings, "admittance": AdmittanceParams}[head]
+    assert leaf in {f.name for f in fields(nested)}
+
+
+def test_old_keys_in_a_scenario_exit_2_with_one_line(
+    write_scenario, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from vampc.cli.main import main
+
+    cases = {
+        "admittance_kp": (
+            1e-3,
+            "key 'controller.params.proposed.admittance_kp': was moved: use "
+            "controller.params.proposed.admittance.kp",
+        ),
+        "admittance": (False, "'admittance: false' was replaced"),
+        "sqp_max_iterations": (5, "use controller.params.proposed.sqp.max_iterations"),
+    }
+    for key, (value, expected) in cases.items():
+        path = write_scenario({"controller.params": {"proposed": {key: value}}}, name="old.yaml")
+        args = ["run", str(path), "--out", str(tmp_path / "out"), "--no-plots", "--quiet"]
+        assert main([*args, "--duration", "0.05"]) == 2
+        out, err = capsys.readouterr()
+        lines = err.strip().splitlines()
+        assert out == "" and len(lines) == 1, err
+        assert lines[0].startswith(f"vampc: error: {path}: ") and expected in lines[0], lines[0]
+
+
+def test_a_torque_margin_beyond_the_limits_names_its_key(context: ControllerContext) -> None:
+    with pytest.raises(ConfigError, match="leaves no room within the torque limits") as info:
+        make_controller("proposed", context, {"torque_margin_Nm": 25.0})
+    assert info.value.key == "controller.params.torque_margin_Nm"
+    make_controller("classical", context, {"torque_margin_Nm": 25.0})  # no torque rows
 
 
 def test_unknown_param_is_refused(context: ControllerContext) -> None:
-    with pytest.raises(ConfigError, match="unknown parameter"):
+    with pytest.raises(ConfigError, match="unknown parameter") as info:
         make_controller("proposed", context, {"horizon": 6})
+    assert info.value.key == "controller.params.horizon"
 
 
 def test_step_solves_at_the_mpc_rate_and_runs_the_torque_generator(
     context: ControllerContext,
 ) -> None:
-    ctrl = ProposedMPC(context, MPCControllerParams(mode="sqp"))
+    ctrl = ProposedMPC(context, MPCControllerParams(sqp=SQPSettings(mode="sqp")))
     gen = TorqueGenerator(context.robot, context.torque_limit_Nm)
     out0 = ctrl.step(observe(context, 0.0, Q_START, np.zeros(2)))
     assert out0.solve_ms is not None and out0.info["mpc_solved"]
@@ -115,17 +239,12 @@ def test_force_bounds_at_the_substeps_follow_the_command(context: ControllerCont
         ctrl.solver.predictor.substeps.time_s,
         [0.02, 0.04, 0.06, 0.08, 0.15, 0.25, 0.35, 0.45, 0.55],
     )
-    stages = []
-    solve = ctrl.solver.solve
-
-    def recording_solve(stage, guess=None):
-        stages.append(stage)
-        return solve(stage, guess)
-
-    ctrl.solver.solve = recording_solve
+    steps: list[MPCStep] = []
+    ctrl.on_step = steps.append
     q, dq = Q_P1_NEAR, np.zeros(2)
     ctrl.step(observe(context, 1.95, q, dq))  # the 10 N command starts at 2.0 s
-    stage = stages[-1]
+    stage = steps[-1].stage
+    assert steps[-1].solution is ctrl.solution and steps[-1].wall_time_ms > 0.0
     np.testing.assert_allclose(stage.force_upper_N, 10.5)  # t + 0.1 .. t + 0.6 s
     # F*(t + tau_k) + delta_f: 1.97 s and 1.99 s still before the command.
     np.testing.assert_allclose(stage.force_upper_substeps_N, [0.5, 0.5] + [10.5] * 7)

@@ -227,10 +227,13 @@ def test_ipopt_two_link_states(
         assert all(v < 1e-6 for v in sol.active_slacks.values())
 
 
-def test_ipopt_active_constraints(two_link_context: ControllerContext, ipopt_two_link: IpoptSolver):
+def test_ipopt_active_constraints(
+    two_link_context: ControllerContext, ipopt_two_link: IpoptSolver, programme: MPCProgramme
+):
     ipopt_two_link.reset()
     braking = ipopt_two_link.solve(_stage(two_link_context, STATES["approach_braking"]))
-    assert np.abs(braking.torque_pred[0]).max() == pytest.approx(20.0, abs=1e-6)
+    bound = 20.0 - programme.torque_margin_Nm  # the margin m_T of the torque rows
+    assert np.abs(braking.torque_pred[0]).max() == pytest.approx(bound, abs=1e-6)
     for name, upper in (("contact_push", 10.5), ("contact_release", 0.5)):
         ipopt_two_link.reset()
         sol = ipopt_two_link.solve(_stage(two_link_context, STATES[name]))

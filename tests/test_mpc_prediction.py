@@ -12,10 +12,11 @@ from vampc.controllers.mpc.prediction import (
     PredictionMatrices,
     Predictor,
     find_contact_plane,
+    predict_states,
 )
 from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
 from vampc.controllers.mpc.substeps import force_substep_schedule, force_substep_upper
-from vampc.errors import ControllerError
+from vampc.errors import ConfigError, ControllerError
 from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
 from vampc.model.contact import Environment
 from vampc.model.robot import RobotModel
@@ -152,6 +153,30 @@ def test_linearisation_matches_finite_differences_in_and_out_of_contact(
     _fd_check(predictor, u)
 
 
+@pytest.mark.parametrize(("n_p", "n_c"), [(6, 5), (6, 6), (4, 1), (1, 1)])
+def test_predict_states_is_eq_23_integrated_step_by_step(n_p: int, n_c: int) -> None:
+    """Eq. 23 condensed equals the exact constant-acceleration steps, u_i = u_{min(i, N_c-1)}."""
+    rng = np.random.default_rng(n_p + 10 * n_c)
+    n, dt = 3, 0.1
+    q0, dq0 = rng.normal(size=n), rng.normal(size=n)
+    u = rng.uniform(-5.0, 5.0, n_c * n)
+    mats = PredictionMatrices.build(n, n_p, n_c, dt)
+    q_pred, dq_pred = predict_states(q0, dq0, u, mats)
+    assert q_pred.shape == dq_pred.shape == (n_p + 1, n)
+    q, dq = q0.copy(), dq0.copy()
+    for i in range(n_p + 1):
+        np.testing.assert_allclose(q_pred[i], q, rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(dq_pred[i], dq, rtol=0.0, atol=1e-12)
+        a = u.reshape(n_c, n)[min(i, n_c - 1)]
+        q, dq = q + dt * dq + 0.5 * dt**2 * a, dq + dt * a  # Eq. 23, rows 1-2
+    # Into given buffers (the predictor's, no allocation), with the same values.
+    q_buf, dq_buf = np.full((n_p + 1, n), np.nan), np.full((n_p + 1, n), np.nan)
+    q_out, dq_out = predict_states(q0, dq0, u, mats, q_out=q_buf, dq_out=dq_buf)
+    assert q_out is q_buf and dq_out is dq_buf
+    np.testing.assert_array_equal(q_buf, q_pred)
+    np.testing.assert_array_equal(dq_buf, dq_pred)
+
+
 def test_force_substep_schedule() -> None:
     # Default: S = 2, the midpoint of every interval.
     sub = force_substep_schedule(MPCProgramme())
@@ -170,11 +195,13 @@ def test_force_substep_schedule() -> None:
     assert force_substep_schedule(MPCProgramme(force_substeps=1)).count == 0
     assert force_substep_schedule(MPCProgramme(force_limit=False, torque_limits=False)).count == 0
     for bad in (0, 1.5, True):
-        with pytest.raises(ControllerError, match="force_substeps must be an integer >= 1"):
-            force_substep_schedule(MPCProgramme(force_substeps=bad))
+        with pytest.raises(ConfigError) as info:  # refused by the programme itself
+            MPCProgramme(force_substeps=bad)
+        assert info.value.key == "force_substeps"
     for bad in ((0.0,), (0.1,), (0.15,)):
-        with pytest.raises(ControllerError, match="inside \\(0, dt"):
-            force_substep_schedule(MPCProgramme(force_first_interval_times_s=bad))
+        with pytest.raises(ConfigError, match="inside \\(0, dt") as info:
+            MPCProgramme(force_first_interval_times_s=bad)
+        assert info.value.key == "force_first_interval_times_s"
 
 
 def test_substep_bounds_default_to_the_interval_end(predictor: Predictor) -> None:
@@ -184,8 +211,6 @@ def test_substep_bounds_default_to_the_interval_end(predictor: Predictor) -> Non
     np.testing.assert_allclose(force_substep_upper(stage, sub), np.arange(1.0, 7.0))
     given = MPCStage(**{**stage.__dict__, "force_upper_substeps_N": np.full(6, 2.5)})
     np.testing.assert_allclose(force_substep_upper(given, sub), 2.5)
-    with pytest.raises(ControllerError, match="force_upper_substeps_N must have shape"):
-        force_substep_upper(MPCStage(**{**stage.__dict__, "force_upper_substeps_N": [1.0]}), sub)
 
 
 @pytest.fixture(scope="module")
@@ -285,19 +310,12 @@ def test_batched_features_equal_point_features(ur5: RobotModel, case: str) -> No
 
 def test_prediction_errors(two_link: RobotModel) -> None:
     feats = paper_features(two_link)
-    with pytest.raises(ControllerError, match="1 <= N_c <= N_p"):
-        Predictor(
-            two_link, feats, paper_wall(), MPCProgramme(horizon_steps=3, control_horizon_steps=4)
-        )
-    with pytest.raises(ControllerError, match="prediction_dt_s must be > 0"):
-        Predictor(two_link, feats, paper_wall(), MPCProgramme(prediction_dt_s=0.0))
+    # The programme refuses bad horizons and steps itself (the predictor does not check again).
+    with pytest.raises(ConfigError, match="must not exceed horizon_steps = 3"):
+        MPCProgramme(horizon_steps=3, control_horizon_steps=4)
+    with pytest.raises(ConfigError, match="finite number > 0") as info:
+        MPCProgramme(prediction_dt_s=0.0)
+    assert info.value.key == "prediction_dt_s"
     p = Predictor(two_link, feats, paper_wall(), MPCProgramme())
     with pytest.raises(ControllerError, match="before set_stage"):
         p.linearise(np.zeros(p.n_u), p.allocate())
-    with pytest.raises(ControllerError, match="q0 must have shape"):
-        p.set_stage(stage_for(feats, Q_START, np.zeros(2)).__class__(
-            **{**stage_for(feats, Q_START, np.zeros(2)).__dict__, "q0": np.zeros(3)}
-        ))  # fmt: skip
-    p.set_stage(stage_for(feats, Q_START, np.zeros(2)))
-    with pytest.raises(ControllerError, match="plan must have shape"):
-        p.linearise(np.zeros(3), p.allocate())

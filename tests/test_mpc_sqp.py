@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from paper_case import DIRECTION, Q_START, paper_context, paper_features
@@ -10,13 +12,24 @@ from scipy.optimize import minimize
 from ur5_case import ur5_eye_to_hand_features
 
 from vampc.controllers.base import ControllerContext
-from vampc.controllers.mpc.problem import MPCProgramme, MPCSolver, MPCStage, SQPSettings, shift_plan
+from vampc.controllers.mpc.problem import (
+    MPCProgramme,
+    MPCSolver,
+    MPCStage,
+    SQPSettings,
+    check_stage,
+    shift_plan,
+)
 from vampc.controllers.mpc.qp import ProxQPSolver, QPProblem, SoftQP
 from vampc.controllers.mpc.sqp import SQPSolver
-from vampc.errors import ControllerError, SolverError
+from vampc.controllers.mpc.substeps import force_substep_schedule
+from vampc.errors import ConfigError, ControllerError, SolverError
 from vampc.model.camera import PointFeatures
 from vampc.model.contact import ContactPlane, Environment
 from vampc.model.robot import RobotModel
+
+#: The proposed controller's programme with the torque rows at the limits themselves (m_T = 0).
+PROGRAMME = MPCProgramme(torque_margin_Nm=0.0)
 
 
 def make_context(robot: RobotModel, features: PointFeatures, **overrides) -> ControllerContext:
@@ -75,17 +88,24 @@ def exact_nlp(solver: SQPSolver, stage: MPCStage):
 
 
 def test_solver_implements_the_protocol(two_link_ctx: ControllerContext) -> None:
-    solver = SQPSolver(two_link_ctx, MPCProgramme())
+    solver = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp")
     assert isinstance(solver, MPCSolver)
     assert solver.name == "proxsuite" and solver.mode == "sqp"
     with pytest.raises(ControllerError, match="unknown SQP option"):
-        SQPSolver(two_link_ctx, MPCProgramme(), tolerance=1.0)
-    with pytest.raises(ControllerError, match="mode must be 'sqp' or 'rti'"):
+        SQPSolver(two_link_ctx, PROGRAMME, mode="sqp", tolerance=1.0)
+    assert SQPSolver(two_link_ctx, PROGRAMME).mode == "rti"  # the default, as in the controller
+    with pytest.raises(ConfigError, match="'sqp' or 'rti'") as info:
         SQPSettings(mode="fast")  # type: ignore[arg-type]
+    assert info.value.key == "mode"
+    with pytest.raises(ConfigError, match="greater than or equal to 1") as info:
+        SQPSolver(two_link_ctx, PROGRAMME, max_iterations=0)
+    assert info.value.key == "max_iterations"
 
 
 def test_sqp_converges_to_the_nlp_optimum(two_link_ctx: ControllerContext) -> None:
-    solver = SQPSolver(two_link_ctx, MPCProgramme(), step_tolerance_rad_s2=1e-6, max_iterations=30)
+    solver = SQPSolver(
+        two_link_ctx, PROGRAMME, mode="sqp", step_tolerance_rad_s2=1e-6, max_iterations=30
+    )
     stage = make_stage(two_link_ctx, Q_START)
     sol = solver.solve(stage)
     assert sol.converged and sol.status == "converged"
@@ -115,7 +135,7 @@ def test_sqp_converges_to_the_nlp_optimum(two_link_ctx: ControllerContext) -> No
 
 
 def test_qp_is_allocated_once_and_warm_started(two_link_ctx: ControllerContext) -> None:
-    solver = SQPSolver(two_link_ctx, MPCProgramme())
+    solver = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp")
     hard, elastic = solver.qp.hard_solver.qp, solver.qp.elastic_solver.qp
     # Warm start from the SQP's current guess (primal); see docs/performance.md.
     assert hard.settings.initial_guess == proxqp.InitialGuess.WARM_START
@@ -178,7 +198,7 @@ def test_infeasible_image_bound_activates_the_image_slack(two_link: RobotModel) 
     feats = paper_features(two_link)
     # v0 = 433 px at the start; an upper bound of 300 px cannot be met at step 1.
     ctx = make_context(two_link, feats, image_upper_px=np.array([1280.0, 300.0]))
-    solver = SQPSolver(ctx, MPCProgramme())
+    solver = SQPSolver(ctx, PROGRAMME, mode="sqp")
     sol = solver.solve(make_stage(ctx, Q_START))
     assert sol.active_slacks["image"] > 1.0
     assert sol.active_slacks["terminal"] == pytest.approx(0.0, abs=1e-6)
@@ -190,22 +210,26 @@ def test_infeasible_image_bound_activates_the_image_slack(two_link: RobotModel) 
 def test_infeasible_hard_torque_rows_raise(two_link: RobotModel) -> None:
     # Gravity needs (12.6, 3.9) N m at q(0); holding both within 0.5 N m would need |u_2| ~ 25.
     ctx = make_context(two_link, paper_features(two_link), torque_limit_Nm=np.full(2, 0.5))
-    solver = SQPSolver(ctx, MPCProgramme())
+    solver = SQPSolver(ctx, PROGRAMME, mode="sqp")
     with pytest.raises(SolverError, match="hard constraints") as info:
         solver.solve(make_stage(ctx, Q_START))
     assert info.value.status is not None
 
 
 def test_classical_ignores_the_torque_limit(two_link_ctx: ControllerContext) -> None:
-    classical = SQPSolver(two_link_ctx, MPCProgramme(torque_limits=False, force_limit=False))
+    classical = SQPSolver(
+        two_link_ctx, replace(PROGRAMME, torque_limits=False, force_limit=False), mode="sqp"
+    )
     assert "torque" not in classical.families and "force" not in classical.families
     sol = classical.solve(make_stage(two_link_ctx, Q_START))
-    ev = SQPSolver(two_link_ctx, MPCProgramme()).evaluate(make_stage(two_link_ctx, Q_START), sol.u)
+    ev = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp").evaluate(
+        make_stage(two_link_ctx, Q_START), sol.u
+    )
     assert ev.violations["torque"] > 1.0  # what the proposed MPC prevents
 
 
 def test_rti_runs_exactly_one_qp(two_link_ctx: ControllerContext) -> None:
-    solver = SQPSolver(two_link_ctx, MPCProgramme(), mode="rti")
+    solver = SQPSolver(two_link_ctx, PROGRAMME, mode="rti")
     stage = make_stage(two_link_ctx, Q_START)
     before = solver.qp.hard_solver.n_solves + solver.qp.elastic_solver.n_solves
     sol = solver.solve(stage)
@@ -216,7 +240,7 @@ def test_rti_runs_exactly_one_qp(two_link_ctx: ControllerContext) -> None:
     u = sol.u
     for _ in range(15):
         u = solver.solve(stage, u).u
-    ref = SQPSolver(two_link_ctx, MPCProgramme(), step_tolerance_rad_s2=1e-7).solve(stage)
+    ref = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp", step_tolerance_rad_s2=1e-7).solve(stage)
     np.testing.assert_allclose(u, ref.u, atol=1e-4)
 
 
@@ -230,11 +254,34 @@ def test_shift_plan() -> None:
 
 
 def test_stage_and_plan_errors(two_link_ctx: ControllerContext) -> None:
-    solver = SQPSolver(two_link_ctx, MPCProgramme())
+    """Hand-built stages are checked by check_stage (the solver does not check them per call)."""
+    solver = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp")
     stage = make_stage(two_link_ctx, Q_START)
-    bad = MPCStage(**{**stage.__dict__, "reference_features_px": np.zeros((5, 2))})
-    with pytest.raises(ControllerError, match="reference_features_px must have shape"):
-        solver.solve(bad)
+    check_stage(stage, PROGRAMME, two_link_ctx)
+    check_stage(stage, PROGRAMME)  # dimensions from the stage itself
+    check_stage(replace(stage, force_upper_N=np.full(6, np.inf)), PROGRAMME)  # inf: no bound
+    sub = force_substep_schedule(PROGRAMME).count
+    check_stage(replace(stage, force_upper_substeps_N=np.full(sub, 0.5)), PROGRAMME)
+    bad_stages = [
+        ({"reference_features_px": np.zeros((5, 2))}, r"reference_features_px must have shape"),
+        ({"reference_features_px": np.full((6, 2), np.nan)}, "reference_features_px must be fin"),
+        ({"q0": np.zeros(3)}, r"q0 must have shape \(2,\), got \(3,\)"),
+        ({"dq0": np.array([0.0, np.inf])}, "dq0 must be finite"),
+        ({"features_px": np.zeros(4)}, r"features_px must have shape \(2,\)"),
+        ({"force_world_N": np.zeros(2)}, r"force_world_N must have shape \(3,\)"),
+        ({"force_direction_world": np.full(3, np.nan)}, "force_direction_world must be finite"),
+        ({"force_upper_N": np.full(6, np.nan)}, "force_upper_N must not be NaN"),
+        ({"force_upper_N": np.zeros(5)}, r"force_upper_N must have shape \(6,\)"),
+        ({"force_upper_substeps_N": [1.0]}, r"force_upper_substeps_N must have shape \(6,\)"),
+        ({"force_upper_substeps_N": np.full(sub, np.nan)}, "force_upper_substeps_N must not be"),
+        ({"t_s": np.nan}, "t_s must be finite"),
+    ]
+    for change, match in bad_stages:
+        with pytest.raises(ControllerError, match=match):
+            check_stage(replace(stage, **change), PROGRAMME, two_link_ctx)
+    # Without a context, the joint count comes from q0: a dq0 of another length is refused.
+    with pytest.raises(ControllerError, match=r"dq0 must have shape \(2,\)"):
+        check_stage(replace(stage, dq0=np.zeros(3)), PROGRAMME)
     with pytest.raises(ControllerError, match="initial_guess must have shape"):
         solver.solve(stage, np.zeros(3))
     with pytest.raises(ControllerError, match="plan must have shape"):
@@ -258,7 +305,7 @@ def test_ur5_six_joints(ur5: RobotModel) -> None:
         image_lower_px=np.zeros(8),
         image_upper_px=np.tile([640.0, 480.0], 4),
     )
-    solver = SQPSolver(ctx, MPCProgramme(), max_iterations=20)
+    solver = SQPSolver(ctx, PROGRAMME, mode="sqp", max_iterations=20)
     stage = MPCStage(
         **{**make_stage(ctx, q0).__dict__, "force_direction_world": np.array([0.0, 0.0, -1.0])}
     )
@@ -281,7 +328,12 @@ def test_sqp_matches_the_ipopt_reference(two_link_ctx: ControllerContext, progra
     # Steps of 1e-7 rad/s^2 need QPs far tighter than the closed loop's default (1e-6 on unit
     # rows leaves ~1e-4 N on the force rows, i.e. steps of ~3e-6 rad/s^2 of QP noise).
     sqp = SQPSolver(
-        two_link_ctx, prog, step_tolerance_rad_s2=1e-7, max_iterations=30, qp_eps_abs=1e-9
+        two_link_ctx,
+        prog,
+        mode="sqp",
+        step_tolerance_rad_s2=1e-7,
+        max_iterations=30,
+        qp_eps_abs=1e-9,
     )
     ipopt = IpoptSolver(two_link_ctx, prog)
     robot = two_link_ctx.robot

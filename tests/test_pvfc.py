@@ -118,10 +118,11 @@ def test_force_direction_is_used(ctx: ControllerContext) -> None:
 @pytest.mark.parametrize(
     ("values", "match"),
     [
-        ({"kf_m_per_N": -0.1}, "kf_m_per_N.*must be finite and >= 0"),
-        ({"ki_m_per_Ns": float("inf")}, "ki_m_per_Ns.*must be finite and >= 0"),
-        ({"integral_limit_Ns": -1.0}, "integral_limit_Ns.*must be > 0"),
-        ({"kp_per_s2": -20.0}, "kp_per_s2.*must be >= 0"),
+        ({"kf_m_per_N": -0.1}, "params.kf_m_per_N': must be >= 0 \\(and finite\\)"),
+        ({"ki_m_per_Ns": float("inf")}, "params.ki_m_per_Ns': must be >= 0 \\(and finite\\)"),
+        ({"integral_limit_Ns": -1.0}, "params.integral_limit_Ns': must be a finite number > 0"),
+        ({"kp_per_s2": -20.0}, "params.kp_per_s2': must be >= 0"),
+        ({"respect_limits": 1}, "params.respect_limits': Input should be a valid boolean"),
         ({"kf": 0.01}, "unknown parameter"),
     ],
 )

@@ -4,11 +4,15 @@ One run does three things on one scenario:
 
 1. the reference closed loop with the ``proposed`` controller (ProxSuite SQP): its real-time
    factor, and the wall time of every MPC control step inside the loop (all SQP iterations,
-   linearisation included), while recording each step's data (``MPCStage``) and warm start;
+   linearisation included), while recording each step's data (``MPCStage``) and warm start
+   through the controller's ``on_step`` hook (:class:`~vampc.controllers.mpc.controller.MPCStep`);
 2. a replay of that same sequence of MPC steps through a fresh ProxSuite SQP solver,
    ``--repeats`` times, keeping each step's fastest time (the least disturbed by other work on a
    shared machine);
 3. the same replay through the CasADi/IPOPT reference solver (once).
+
+The solvers of the replays are the controller's own, selected through its parameters
+(``solver``, ``sqp.mode``; :func:`~vampc.controllers.mpc.controller.make_solver`).
 
 Writes ``DIR/bench.json`` with ``mpc_step_ms: {proxsuite: {median, p95, max}, ipopt: {...}}``,
 ``closed_loop_realtime_factor``, the in-loop step times, the targets and the machine.
@@ -22,11 +26,14 @@ import os
 import platform
 import statistics
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from vampc.controllers.mpc.controller import MPCStep
 
 __all__ = ["TARGETS", "machine_info", "register_cli", "run_bench"]
 
@@ -83,29 +90,16 @@ def machine_info() -> dict[str, Any]:
 
 
 @dataclass
-class _RecordingSolver:
-    """Wraps an MPC solver: records each call's (stage, initial guess) and passes it on."""
+class _StepRecorder:
+    """The ``on_step`` hook of the timed controller: each MPC step's stage, guess and time."""
 
-    inner: Any
     calls: list[tuple[Any, Any]] = field(default_factory=list)
+    wall_times_ms: list[float] = field(default_factory=list)
 
-    @property
-    def name(self) -> str:
-        return str(self.inner.name)
-
-    @property
-    def mode(self) -> str:
-        return str(self.inner.mode)
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def solve(self, stage: Any, initial_guess: Any = None) -> Any:
-        self.calls.append((stage, None if initial_guess is None else np.array(initial_guess)))
-        return self.inner.solve(stage, initial_guess)
-
-    def evaluate(self, stage: Any, u: Any) -> Any:
-        return self.inner.evaluate(stage, u)
+    def __call__(self, step: MPCStep) -> None:
+        guess = None if step.initial_guess is None else np.array(step.initial_guess)
+        self.calls.append((step.stage, guess))
+        self.wall_times_ms.append(step.wall_time_ms)
 
 
 def _replay(solver: Any, calls: list[tuple[Any, Any]]) -> list[float]:
@@ -149,24 +143,16 @@ def run_bench(
         raise ConfigError(
             f"controller '{controller}' has no MPC solver to time; use proposed or classical"
         )
-    recorder = _RecordingSolver(ctrl.solver)
-    ctrl.solver = recorder  # type: ignore[assignment]
-    in_loop_ms: list[float] = []
-    solve_stage = ctrl._solve
-
-    def timed_solve(obs: Any, offset: Any) -> None:
-        t0 = time.perf_counter()
-        solve_stage(obs, offset)
-        in_loop_ms.append(1e3 * (time.perf_counter() - t0))
-
-    ctrl._solve = timed_solve  # type: ignore[method-assign]
+    recorder = _StepRecorder()
+    ctrl.on_step = recorder
     log = simulate(scenario, ctrl, duration_s=duration_s)
     duration = float(log.t_s[-1] - log.t_s[0])
     rtf = duration / log.wall_time_s
 
     context = controller_context(scenario)
     params = ctrl.params
-    proxsuite_solver = make_solver("proxsuite", context, ctrl.programme, params)
+    proxsuite_params = replace(params, solver="proxsuite")
+    proxsuite_solver = make_solver(context, ctrl.programme, proxsuite_params)
     per_call = np.full(len(recorder.calls), np.inf)
     for _ in range(repeats):
         per_call = np.minimum(per_call, _replay(proxsuite_solver, recorder.calls))
@@ -180,24 +166,24 @@ def run_bench(
             "in_loop_mpc_step_ms: wall time of each MPC step inside the closed loop."
         ),
         "mpc_step_ms": {"proxsuite": _stats(per_call.tolist())},
-        "in_loop_mpc_step_ms": _stats(in_loop_ms),
+        "in_loop_mpc_step_ms": _stats(recorder.wall_times_ms),
         "closed_loop_realtime_factor": rtf,
         "closed_loop_wall_s": log.wall_time_s,
         "closed_loop_simulated_s": duration,
         "machine": machine_info(),
     }
-    if params.mode != "sqp":
+    mode = proxsuite_params.sqp.mode
+    if mode != "sqp":
         # The same steps with the SQP iterated to its tolerance (the controller's other mode).
-        from dataclasses import replace
-
-        sqp_solver = make_solver("proxsuite", context, ctrl.programme, replace(params, mode="sqp"))
+        sqp_params = replace(proxsuite_params, sqp=replace(proxsuite_params.sqp, mode="sqp"))
+        sqp_solver = make_solver(context, ctrl.programme, sqp_params)
         per_call_sqp = np.full(len(recorder.calls), np.inf)
         for _ in range(repeats):
             per_call_sqp = np.minimum(per_call_sqp, _replay(sqp_solver, recorder.calls))
         result["mpc_step_ms"]["proxsuite_sqp_converged"] = _stats(per_call_sqp.tolist())
-    result["mode"] = params.mode
+    result["mode"] = mode
     if ipopt:
-        ipopt_solver = make_solver("ipopt", context, ctrl.programme, params)
+        ipopt_solver = make_solver(context, ctrl.programme, replace(params, solver="ipopt"))
         result["mpc_step_ms"]["ipopt"] = _stats(_replay(ipopt_solver, recorder.calls))
         result["speedup_median_ipopt_over_proxsuite"] = (
             result["mpc_step_ms"]["ipopt"]["median"] / result["mpc_step_ms"]["proxsuite"]["median"]

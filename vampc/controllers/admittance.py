@@ -27,7 +27,7 @@ the MPC tracks ``s_r = s_d + e_s`` (Eq. 18). Two stages, both run at the force-s
 With the paper's gains and ``k_S = 10000 N/m``, ``k_D = 0.57 Ns/m`` the filter pole is at
 ``k_S / k_D = 17544 1/s``: the admittance is static, ``e_p = F_v / k_S``, and a perfectly tracked
 reference against a wall of the same stiffness gives ``F_e = F_v``, i.e. a force loop with time
-constant ``(1 + K_p) / K_i ~ 1670 s``. Setting ``stiffness_N_per_m = 0`` (a pure damper
+constant ``(1 + K_p) / K_i ~ 1670 s``. ``stiffness_N_per_m = 0`` (the default: a pure damper
 admittance, the classical integral admittance force control) gives a time constant of about 0.6 s
 with the same gains; docs/admittance_pvfc.md discusses both readings.
 """
@@ -35,13 +35,15 @@ with the same gains; docs/admittance_pvfc.md discusses both readings.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+from pydantic import ValidationInfo, field_validator
 
 from vampc.controllers.base import ControllerContext, FloatArray, Observation
-from vampc.errors import ConfigError, ControllerError
+from vampc.errors import ControllerError
+from vampc.params import NonNegativeNum, PositiveNum, params_dataclass
 
 if TYPE_CHECKING:
     from vampc.model.camera import PointFeatures
@@ -60,56 +62,47 @@ __all__ = [
 PINV_RCOND = 1e-9
 
 
-@dataclass(frozen=True)
+@params_dataclass
 class AdmittanceParams:
     """Gains of the integral force control law (Eq. 19) and the admittance model (Eq. 10, 15).
 
+    Checked on construction (:class:`~vampc.errors.ConfigError` naming the key).
+
     Attributes:
         kp: Proportional gain K_p of Eq. 19, N of virtual force per N of force error
-            (dimensionless). Paper: 5e-4.
-        ki_per_s: Integral gain K_i of Eq. 19, 1/s (N per N s). Paper: 6e-4.
-        kd_s: Derivative gain K_d of Eq. 19, s (N per N/s). Paper: 2e-5. The derivative of e_f is
-            a backward difference at the update rate.
-        stiffness_N_per_m: K_S of Eq. 10 used in K^_S (Eq. 15), N/m, >= 0. Paper: 10000 (the
-            environment's stiffness). 0 makes the admittance a pure damper (integrator).
-        damping_Ns_per_m: K_D of Eq. 10 used in K^_D (Eq. 15), Ns/m, >= 0. Paper: 0.57.
+            (dimensionless), >= 0. Paper: 5e-4.
+        ki_per_s: Integral gain K_i of Eq. 19, 1/s (N per N s), >= 0. Paper: 6e-4.
+        kd_s: Derivative gain K_d of Eq. 19, s (N per N/s), >= 0. Paper: 2e-5. The derivative of
+            e_f is a backward difference at the update rate.
+        stiffness_N_per_m: K_S of Eq. 10 used in K^_S (Eq. 15), N/m, >= 0. Default 0, the
+            pure-damper reading of Eq. 15-16 (docs/theory.md); the paper's literal reading is
+            10000 (the environment's stiffness), which gives a force loop with a 1670 s time
+            constant.
+        damping_Ns_per_m: K_D of Eq. 10 used in K^_D (Eq. 15), Ns/m, >= 0 (> 0 if
+            ``stiffness_N_per_m`` is 0). Paper: 0.57.
         mass_kg: K_M of Eq. 10 used in K^_M (Eq. 15), kg, >= 0. Paper: 0 (Eq. 16 drops the
             e_s_ddot term). A positive value keeps the second-order model of Eq. 14.
         integral_limit_Ns: Anti-windup clamp on |int e_f|, N s, > 0, or None (default: off; the
             paper has no anti-windup).
     """
 
-    kp: float = 5e-4
-    ki_per_s: float = 6e-4
-    kd_s: float = 2e-5
-    stiffness_N_per_m: float = 10000.0
-    damping_Ns_per_m: float = 0.57
-    mass_kg: float = 0.0
-    integral_limit_Ns: float | None = None
+    kp: NonNegativeNum = 5e-4
+    ki_per_s: NonNegativeNum = 6e-4
+    kd_s: NonNegativeNum = 2e-5
+    stiffness_N_per_m: NonNegativeNum = 0.0
+    damping_Ns_per_m: NonNegativeNum = 0.57
+    mass_kg: NonNegativeNum = 0.0
+    integral_limit_Ns: PositiveNum | None = None
 
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == "integral_limit_Ns" and value is None:
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"must be a number, got {value!r}", key=f.name, value=value)
-            if not math.isfinite(value):
-                raise ConfigError(f"must be finite, got {value!r}", key=f.name, value=value)
-            if f.name == "integral_limit_Ns":
-                if not value > 0.0:
-                    raise ConfigError(
-                        f"must be > 0 (or null to disable), got {value!r}", key=f.name, value=value
-                    )
-            elif not value >= 0.0:
-                raise ConfigError(f"must be >= 0, got {value!r}", key=f.name, value=value)
-        if self.stiffness_N_per_m == 0.0 and self.damping_Ns_per_m == 0.0:
-            raise ConfigError(
+    @field_validator("damping_Ns_per_m")
+    @classmethod
+    def _not_both_zero(cls, value: float, info: ValidationInfo) -> float:
+        if value == 0.0 and info.data.get("stiffness_N_per_m") == 0.0:
+            raise ValueError(
                 "the admittance needs stiffness_N_per_m > 0 or damping_Ns_per_m > 0 "
-                "(both are 0: Eq. 16 is undefined)",
-                key="damping_Ns_per_m",
-                value=0.0,
+                "(both are 0: Eq. 16 is undefined)"
             )
+        return value
 
     @property
     def time_constant_s(self) -> float:

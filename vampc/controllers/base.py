@@ -17,8 +17,10 @@ from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import ValidationError
 
 from vampc.errors import ConfigError, ControllerError
+from vampc.params import config_error
 
 if TYPE_CHECKING:
     from vampc.model.camera import PointFeatures
@@ -142,6 +144,11 @@ P = TypeVar("P")
 def parse_params(params_type: type[P], values: Mapping[str, Any] | None, *, where: str) -> P:
     """Build a controller's frozen parameter dataclass from a mapping, refusing unknown keys.
 
+    A parameter class may list renamed keys in a class attribute ``MOVED_KEYS`` (old key ->
+    new dotted place below ``where``); an old key is refused with a message naming its new
+    place. The values themselves are checked by the class on construction
+    (:func:`vampc.params.params_dataclass`).
+
     Args:
         params_type: A (frozen) dataclass type whose fields all have defaults.
         values: Mapping of field name to value, or None for all defaults.
@@ -151,14 +158,19 @@ def parse_params(params_type: type[P], values: Mapping[str, Any] | None, *, wher
         The parameter object.
 
     Raises:
-        ConfigError: For an unknown key (the message lists the known ones) or a bad value.
+        ConfigError: For a moved key (naming its new place), an unknown key (the message lists
+            the known ones) or a bad value (the key is the dotted path below ``where``).
     """
     values = dict(values or {})
-    known = {f.name for f in dataclasses.fields(params_type)}  # type: ignore[arg-type]
-    unknown = sorted(set(values) - known)
+    moved: Mapping[str, str] = getattr(params_type, "MOVED_KEYS", {})
+    for old in values:
+        if old in moved:
+            raise ConfigError(f"was moved: use {where}.{moved[old]}", key=f"{where}.{old}")
+    known = [f.name for f in dataclasses.fields(params_type)]  # type: ignore[arg-type]
+    unknown = sorted(set(values) - set(known))
     if unknown:
         raise ConfigError(
-            f"unknown parameter(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}",
+            f"unknown parameter(s) {', '.join(unknown)}; known: {', '.join(known)}",
             key=f"{where}.{unknown[0]}",
         )
     try:
@@ -166,6 +178,10 @@ def parse_params(params_type: type[P], values: Mapping[str, Any] | None, *, wher
     except ConfigError as e:
         key = f"{where}.{e.key}" if e.key else where
         raise ConfigError(e.reason, file=e.file, key=key, value=e.value) from e
+    except ValidationError as e:  # a pydantic class not made with params_dataclass
+        error = config_error(e, params_type)
+        key = f"{where}.{error.key}" if error.key else where
+        raise ConfigError(error.reason, key=key, value=error.value) from e
     except (TypeError, ValueError) as e:
         raise ConfigError(str(e), key=where) from e
 
@@ -245,7 +261,8 @@ def make_controller(
 
     Raises:
         ControllerError: For an unknown name (the message lists the known ones).
-        ConfigError: For unknown or bad parameters.
+        ConfigError: For unknown or bad parameters, or parameters that do not fit the context
+            (key ``controller.params.<key>``).
     """
     _load_builtin_controllers()
     if name not in CONTROLLERS:
@@ -253,4 +270,11 @@ def make_controller(
             f"unknown controller '{name}'; choose one of: {', '.join(sorted(CONTROLLERS))}"
         )
     cls = CONTROLLERS[name]
-    return cls(context, parse_params(cls.Params, params, where="controller.params"))
+    parsed: Any = parse_params(cls.Params, params, where="controller.params")
+    try:
+        return cls(context, parsed)
+    except ConfigError as e:
+        # A parameter that does not fit the context (e.g. a torque margin above the limits).
+        if e.file is not None or not e.key or e.key.startswith("controller."):
+            raise
+        raise ConfigError(e.reason, key=f"controller.params.{e.key}", value=e.value) from e

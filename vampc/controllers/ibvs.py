@@ -15,8 +15,6 @@ the limits whenever the gravity/Coriolis part alone allows it; ``alpha`` is repo
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from vampc.controllers.base import (
@@ -27,14 +25,14 @@ from vampc.controllers.base import (
     Observation,
     register_controller,
 )
-from vampc.errors import ConfigError
+from vampc.params import Bool, NonNegativeNum, params_dataclass
 
 __all__ = ["IBVSController", "IBVSParams", "image_space_acceleration", "limit_scaling"]
 
 
-@dataclass(frozen=True)
+@params_dataclass
 class IBVSParams:
-    """Gains of the computed-torque IBVS.
+    """Gains of the computed-torque IBVS (each finite and >= 0; checked on construction).
 
     Attributes:
         kp_per_s2: Image-space stiffness K_p, 1/s^2.
@@ -44,16 +42,11 @@ class IBVSParams:
         respect_limits: Scale the acceleration so torque and acceleration limits hold.
     """
 
-    kp_per_s2: float = 25.0
-    kv_per_s: float = 10.0
-    null_space_damping_per_s: float = 5.0
-    damping_px: float = 1e-3
-    respect_limits: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("kp_per_s2", "kv_per_s", "null_space_damping_per_s", "damping_px"):
-            if not getattr(self, name) >= 0.0:
-                raise ConfigError(f"must be >= 0, got {getattr(self, name)}", key=name)
+    kp_per_s2: NonNegativeNum = 25.0
+    kv_per_s: NonNegativeNum = 10.0
+    null_space_damping_per_s: NonNegativeNum = 5.0
+    damping_px: NonNegativeNum = 1e-3
+    respect_limits: Bool = True
 
 
 def image_space_acceleration(

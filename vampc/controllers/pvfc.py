@@ -21,8 +21,6 @@ clipped when the bias torque alone already exceeds a limit.
 from __future__ import annotations
 
 import dataclasses
-import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -35,14 +33,16 @@ from vampc.controllers.base import (
     register_controller,
 )
 from vampc.controllers.ibvs import IBVSController, IBVSParams
-from vampc.errors import ConfigError
+from vampc.params import NonNegativeNum, PositiveNum, params_dataclass
 
 __all__ = ["PVFCController", "PVFCParams"]
 
 
-@dataclass(frozen=True)
+@params_dataclass
 class PVFCParams(IBVSParams):
     """Gains of the parallel visual/force controller (Section 5, Controller 3).
+
+    Checked on construction (gains finite and >= 0).
 
     Attributes:
         kp_per_s2: Image-space stiffness K_p, 1/s^2. Paper: 20.
@@ -56,29 +56,11 @@ class PVFCParams(IBVSParams):
         integral_limit_Ns: Anti-windup clamp on |int e_f|, N s, > 0, or None (default: off).
     """
 
-    kp_per_s2: float = 20.0
-    kv_per_s: float = 7.5
-    kf_m_per_N: float = 0.01
-    ki_m_per_Ns: float = 0.01
-    integral_limit_Ns: float | None = None
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        for name in ("kp_per_s2", "kv_per_s", "kf_m_per_N", "ki_m_per_Ns"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"must be a number, got {value!r}", key=name, value=value)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ConfigError(f"must be finite and >= 0, got {value!r}", key=name, value=value)
-        limit = self.integral_limit_Ns
-        if limit is not None and not (
-            isinstance(limit, (int, float)) and math.isfinite(limit) and limit > 0.0
-        ):
-            raise ConfigError(
-                f"must be > 0 (or null to disable), got {limit!r}",
-                key="integral_limit_Ns",
-                value=limit,
-            )
+    kp_per_s2: NonNegativeNum = 20.0
+    kv_per_s: NonNegativeNum = 7.5
+    kf_m_per_N: NonNegativeNum = 0.01
+    ki_m_per_Ns: NonNegativeNum = 0.01
+    integral_limit_Ns: PositiveNum | None = None
 
 
 @register_controller

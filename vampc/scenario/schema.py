@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import (
-    AfterValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -27,6 +26,7 @@ from pydantic.dataclasses import dataclass
 from pydantic.fields import FieldInfo
 
 from vampc.errors import ConfigError
+from vampc.params import Int, NonNegativeNum, Num, PositiveNum
 
 __all__ = [
     "CameraConfig",
@@ -52,28 +52,6 @@ __all__ = [
 
 _CONFIG = ConfigDict(extra="forbid")
 
-#: A number: int or float, never a bool or a string (YAML's ``on``/``yes`` are refused).
-Num = Annotated[float, Field(strict=True)]
-#: An integer, never a bool.
-Int = Annotated[int, Field(strict=True)]
-
-
-def _check_positive(value: float) -> float:
-    if not (math.isfinite(value) and value > 0.0):
-        raise ValueError(f"must be a finite number > 0, got {value}")
-    return value
-
-
-def _check_non_negative(value: float) -> float:
-    if not (math.isfinite(value) and value >= 0.0):
-        raise ValueError(f"must be >= 0 (and finite), got {value}")
-    return value
-
-
-#: A finite number > 0 (rates, durations, focal lengths).
-PositiveNum = Annotated[float, Field(strict=True), AfterValidator(_check_positive)]
-#: A finite number >= 0 (noise levels).
-NonNegativeNum = Annotated[float, Field(strict=True), AfterValidator(_check_non_negative)]
 Vec3 = tuple[Num, Num, Num]
 ScalarOrList = Num | list[Num]
 

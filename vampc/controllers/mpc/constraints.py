@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vampc.controllers.mpc.substeps import force_substep_schedule, force_substep_upper
-from vampc.errors import ControllerError
+from vampc.errors import ConfigError, ControllerError
 
 if TYPE_CHECKING:
     from vampc.controllers.base import ControllerContext
@@ -51,6 +51,7 @@ __all__ = [
     "build_constraints",
     "families",
     "row_violation",
+    "torque_bounds_Nm",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -152,6 +153,27 @@ def _per_joint(values: FloatArray, n: int, name: str) -> FloatArray:
     return arr
 
 
+def torque_bounds_Nm(torque_limit_Nm: FloatArray, margin_Nm: float) -> FloatArray:
+    """The torque rows' bound ``T_max - m_T`` per joint, N m (Eq. 24-25 with the margin).
+
+    Args:
+        torque_limit_Nm: Symmetric limits T_max = -T_min per joint, N m, shape (n,).
+        margin_Nm: m_T, N m (>= 0, checked by :class:`~vampc.controllers.mpc.problem.MPCProgramme`).
+
+    Raises:
+        ConfigError: Key ``torque_margin_Nm``, if the margin leaves no room within a limit.
+    """
+    limit = np.asarray(torque_limit_Nm, dtype=np.float64)
+    bound = limit - margin_Nm
+    if np.any(bound <= 0.0):
+        raise ConfigError(
+            f"{margin_Nm} N m leaves no room within the torque limits {limit.tolist()} N m",
+            key="torque_margin_Nm",
+            value=margin_Nm,
+        )
+    return bound
+
+
 class AccelerationBox(MPCConstraint):
     """A: ``-a_max <= u_i <= a_max`` (Eq. 22b, Eq. 30), hard, as ProxSuite box bounds on U.
 
@@ -196,6 +218,9 @@ class TorqueLimits(MPCConstraint):
         horizon_steps: N_p.
         n_u: N_c n.
         soft_beyond_first: Give steps >= 1 slacks.
+
+    Raises:
+        ConfigError: If the margin leaves no room within the limits (:func:`torque_bounds_Nm`).
     """
 
     family = "torque"
@@ -208,16 +233,8 @@ class TorqueLimits(MPCConstraint):
         n_u: int,
         soft_beyond_first: bool = True,
     ) -> None:
-        limit = np.asarray(torque_limit_Nm, dtype=np.float64)
-        n = limit.shape[0]
-        if not margin_Nm >= 0.0:
-            raise ControllerError(f"torque_margin_Nm must be >= 0, got {margin_Nm}")
-        bound = limit - margin_Nm
-        if np.any(bound <= 0.0):
-            raise ControllerError(
-                f"torque_margin_Nm = {margin_Nm} N m leaves no room within the torque "
-                f"limits {limit}"
-            )
+        bound = torque_bounds_Nm(torque_limit_Nm, margin_Nm)
+        n = bound.shape[0]
         soft = np.zeros(horizon_steps * n, dtype=bool)
         soft[n:] = soft_beyond_first
         super().__init__(horizon_steps * n, n_u, soft)
@@ -271,12 +288,13 @@ class ForceLimit(MPCConstraint):
 
     The smooth form of ``F <= F* + delta_f`` (docs/mpc.md). Rows ``0 .. N_p - 1`` are the grid
     points ``i = 1 .. N_p`` (bounds ``stage.force_upper_N``), rows ``N_p ..`` the force sub-steps
-    of :func:`~vampc.controllers.mpc.prediction.force_substep_schedule` inside the intervals
-    (bounds :func:`~vampc.controllers.mpc.prediction.force_substep_upper`). Rows are inactive
+    of :func:`~vampc.controllers.mpc.substeps.force_substep_schedule` inside the intervals
+    (bounds :func:`~vampc.controllers.mpc.substeps.force_substep_upper`). Rows are inactive
     when no environment plane lies along the force direction.
 
     Args:
-        k_fm_N_per_m: K_fm, N/m.
+        k_fm_N_per_m: K_fm, N/m (> 0, checked by
+            :class:`~vampc.controllers.mpc.problem.MPCProgramme`).
         horizon_steps: N_p.
         n_u: N_c n.
         substeps: The force sub-steps, or None for the grid points only.
@@ -291,8 +309,6 @@ class ForceLimit(MPCConstraint):
         n_u: int,
         substeps: ForceSubsteps | None = None,
     ) -> None:
-        if not k_fm_N_per_m > 0.0:
-            raise ControllerError(f"k_fm_N_per_m must be > 0, got {k_fm_N_per_m}")
         self.substeps = substeps
         self.n_substeps = 0 if substeps is None else substeps.count
         super().__init__(horizon_steps + self.n_substeps, n_u, True)
@@ -330,15 +346,14 @@ class TerminalFeature(MPCConstraint):
     (value 0) when ``||e_g|| < 1e-9`` px.
 
     Args:
-        terminal_tolerance_px: delta_tc, px (> 0).
+        terminal_tolerance_px: delta_tc, px (> 0, checked by
+            :class:`~vampc.controllers.mpc.problem.MPCProgramme`).
         n_u: N_c n.
     """
 
     family = "terminal"
 
     def __init__(self, terminal_tolerance_px: float, n_u: int) -> None:
-        if not terminal_tolerance_px > 0.0:
-            raise ControllerError(f"terminal_tolerance_px must be > 0, got {terminal_tolerance_px}")
         super().__init__(1, n_u, True)
         self.rows.upper[:] = terminal_tolerance_px
 
@@ -420,7 +435,8 @@ def build_constraints(
         The constraint families.
 
     Raises:
-        ControllerError: If a limit has the wrong shape or is inconsistent.
+        ControllerError: If a limit of the context has the wrong shape or is inconsistent.
+        ConfigError: If ``programme.torque_margin_Nm`` leaves no room within the torque limits.
     """
     n_p1, n, n_u = matrices.q_from_u.shape
     n_p = n_p1 - 1

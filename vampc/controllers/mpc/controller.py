@@ -17,18 +17,23 @@ Per call, at the plant rate (1 kHz, Section 5.2):
 
 ``proposed`` stacks every constraint family of docs/mpc.md; ``classical`` is the same MPC
 without the torque (Eq. 24-25) and force (Eq. 28) constraints (Section 5.1, Controller 2). The
-solver is chosen by name: ``proxsuite`` (the SQP, :class:`~vampc.controllers.mpc.sqp.SQPSolver`,
-modes ``sqp`` and ``rti``) or ``ipopt`` (the CasADi reference,
-:class:`~vampc.controllers.mpc.ipopt.IpoptSolver`).
+solver is chosen by the parameter ``solver``: ``proxsuite`` (the SQP,
+:class:`~vampc.controllers.mpc.sqp.SQPSolver`, settings ``sqp``, modes ``rti`` and ``sqp``) or
+``ipopt`` (the CasADi reference, :class:`~vampc.controllers.mpc.ipopt.IpoptSolver`). The
+parameters nest (:class:`MPCControllerParams`): the programme's at the top level,
+``admittance: {...}`` and ``sqp: {...}`` below.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal, get_args
 
 import numpy as np
+from pydantic import field_validator
 
 from vampc.controllers.admittance import AdmittanceParams, VisualAdmittance
 from vampc.controllers.base import (
@@ -39,183 +44,119 @@ from vampc.controllers.base import (
     Observation,
     register_controller,
 )
-from vampc.controllers.mpc.problem import MPCProgramme, MPCSolution, MPCSolver, MPCStage, shift_plan
+from vampc.controllers.mpc.problem import (
+    MPCProgramme,
+    MPCProgrammeParams,
+    MPCSolution,
+    MPCSolver,
+    MPCStage,
+    SQPSettings,
+    shift_plan,
+)
 from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.controllers.torque_generator import TorqueGenerator
-from vampc.errors import ConfigError
+from vampc.params import Bool, PositiveNum, params_dataclass
 
 __all__ = [
     "SOLVERS",
     "ClassicalMPC",
     "MPCController",
     "MPCControllerParams",
+    "MPCStep",
     "ProposedMPC",
+    "SolverName",
     "make_solver",
 ]
 
+#: Names of the MPC solvers (``MPCControllerParams.solver``).
+SolverName = Literal["proxsuite", "ipopt"]
 #: Names accepted by ``MPCControllerParams.solver``.
-SOLVERS: tuple[str, ...] = ("proxsuite", "ipopt")
+SOLVERS: tuple[str, ...] = get_args(SolverName)
 # A slack larger than this (family units) is reported as an event.
 _SLACK_EVENT_TOL = 1e-6
 # Tolerance on "the MPC is due", s.
 _DUE_EPS_S = 1e-9
 
+_ADMITTANCE_KEYS = (
+    "kp",
+    "ki_per_s",
+    "kd_s",
+    "stiffness_N_per_m",
+    "damping_Ns_per_m",
+    "mass_kg",
+    "integral_limit_Ns",
+)
 
-@dataclass(frozen=True)
-class MPCControllerParams:
+
+@params_dataclass
+class MPCControllerParams(MPCProgrammeParams):
     """Parameters of the ``proposed`` and ``classical`` MPC controllers (Section 5.1).
 
+    The programme's parameters (:class:`~vampc.controllers.mpc.problem.MPCProgrammeParams`:
+    ``horizon_steps``, ``control_horizon_steps``, ``prediction_dt_s``, ``q_x``, ``q_u``,
+    ``k_fm_N_per_m``, ``terminal_tolerance_px``, ``force_tolerance_N``, ``force_substeps``,
+    ``slack_penalty``, ``torque_margin_Nm``, ``soft_torque_beyond_first``) at the top level, the
+    visual admittance and the SQP nested::
+
+        proposed:
+          horizon_steps: 6
+          rate_Hz: 50
+          admittance: {kp: 5.0e-4, stiffness_N_per_m: 0}   # or null: no admittance
+          sqp: {mode: rti, max_iterations: 10}
+
+    Which constraint families are present (``proposed``: all; ``classical``: no torque and
+    force rows) and the force times inside the first interval (``k / rate_Hz``) are not
+    parameters: the controller sets them (:meth:`programme`). Checked on construction
+    (:class:`~vampc.errors.ConfigError` naming the dotted key, e.g. ``sqp.max_iterations``).
+
     Attributes:
-        horizon_steps: Prediction horizon N_p (paper: 6).
-        control_horizon_steps: Control horizon N_c (paper: 5).
-        prediction_dt_s: Prediction step dt, s (paper: 0.1).
         rate_Hz: MPC rate, Hz (paper: 50, with the camera). The controller itself is called at
             the plant rate; the torque generator and the admittance run at every call.
-        q_x: Feature weight Q_x = Q_p = q_x I (Eq. 21), 1/px^2 (paper: 1000).
-        q_u: Input weight Q_u = q_u I (Eq. 21), 1/(rad/s^2)^2 (paper: 0.001).
-        k_fm_N_per_m: Predictor contact stiffness K_fm (Eq. 23), N/m (paper: 10000).
-        terminal_tolerance_px: delta_tc of Eq. 26, px (paper: 100).
-        force_tolerance_N: delta_f of Eq. 28, N (not given by the paper; 0.5).
-        force_substeps: S: the force rows (Eq. 28) hold at the grid points, at the MPC times
-            ``k / rate_Hz`` inside the first interval, and at the S - 1 interior points
-            ``i dt + j dt / S`` of every later interval. 1: no points in the later intervals.
-            Default 2 (their midpoints; docs/mpc.md for the cost of larger S).
-        slack_penalty: rho, exact-penalty weight per unit of slack.
-        torque_margin_Nm: m_T, torque rows use +-(T_max - m_T), N m. Not in the paper: a
-            robustness margin for the drift of the measured state during the 20 ms between MPC
-            updates (the torque generator recomputes the torque at 1 kHz); without it the
-            commanded torque exceeds 20 N m by about 0.13 N m in the paper scenario.
-        soft_torque_beyond_first: Torque rows of steps i >= 1 are soft (step 0 stays hard).
-        mode: ``"rti"`` (real-time iteration: one linearisation and QP per MPC call, warm
-            started from the shifted previous plan, the default) or ``"sqp"`` (iterate to
-            ``sqp_tolerance_rad_s2`` or ``sqp_max_iterations``); ProxSuite only. Both give the
-            same closed loop on the paper scenario (docs/performance.md); RTI meets the real-time
-            targets, SQP to convergence does not in the contact phase.
-        solver: ``"proxsuite"`` (SQP) or ``"ipopt"`` (CasADi/IPOPT reference).
-        sqp_max_iterations: Cap on SQP iterations per MPC call.
-        sqp_tolerance_rad_s2: SQP step tolerance ``||dU||_inf``, rad/s^2.
+        solver: ``"proxsuite"`` (the SQP, settings ``sqp``) or ``"ipopt"`` (the CasADi/IPOPT
+            reference, which always solves to convergence and does not read ``sqp``).
         warm_start_shift: Shift the previous plan by the elapsed time (else reuse it as is).
-        admittance: Use the visual admittance (else s_r = s_d, no force feedback).
-        admittance_kp: K_p of Eq. 19 (paper: 5e-4).
-        admittance_ki_per_s: K_i of Eq. 19, 1/s (paper: 6e-4).
-        admittance_kd_s: K_d of Eq. 19, s (paper: 2e-5).
-        admittance_stiffness_N_per_m: K_S of the admittance (Eq. 10, 15), N/m. Default 0, the
-            pure-damper reading of Eq. 15-16 (docs/theory.md): the literal reading with the
-            environment's 10000 N/m gives a force loop with a 1670 s time constant.
-        admittance_damping_Ns_per_m: K_D of the admittance (Eq. 10, 15), Ns/m (paper: 0.57).
-        admittance_mass_kg: K_M of the admittance, kg (paper: 0).
-        admittance_integral_limit_Ns: Anti-windup clamp of the force integral, N s, or None.
+        admittance: Gains of the visual admittance
+            (:class:`~vampc.controllers.admittance.AdmittanceParams`), or None (YAML ``null``)
+            for none: s_r = s_d, no force feedback.
+        sqp: Settings of the ProxSuite SQP (:class:`~vampc.controllers.mpc.problem.SQPSettings`:
+            ``mode`` ``rti`` or ``sqp``, ``max_iterations``, ``step_tolerance_rad_s2``, ...).
     """
 
-    horizon_steps: int = 6
-    control_horizon_steps: int = 5
-    prediction_dt_s: float = 0.1
-    rate_Hz: float = 50.0
-    q_x: float = 1000.0
-    q_u: float = 0.001
-    k_fm_N_per_m: float = 10000.0
-    terminal_tolerance_px: float = 100.0
-    force_tolerance_N: float = 0.5
-    force_substeps: int = 2
-    slack_penalty: float = 1e6
-    torque_margin_Nm: float = 0.5
-    soft_torque_beyond_first: bool = True
-    mode: str = "rti"
-    solver: str = "proxsuite"
-    sqp_max_iterations: int = 10
-    sqp_tolerance_rad_s2: float = 1e-3
-    warm_start_shift: bool = True
-    admittance: bool = True
-    admittance_kp: float = 5e-4
-    admittance_ki_per_s: float = 6e-4
-    admittance_kd_s: float = 2e-5
-    admittance_stiffness_N_per_m: float = 0.0
-    admittance_damping_Ns_per_m: float = 0.57
-    admittance_mass_kg: float = 0.0
-    admittance_integral_limit_Ns: float | None = None
+    #: Keys of the former flat layout -> their place now (refused with that message).
+    MOVED_KEYS: ClassVar[Mapping[str, str]] = {
+        "mode": "sqp.mode",
+        "sqp_max_iterations": "sqp.max_iterations",
+        "sqp_tolerance_rad_s2": "sqp.step_tolerance_rad_s2",
+        **{f"admittance_{name}": f"admittance.{name}" for name in _ADMITTANCE_KEYS},
+    }
 
-    def __post_init__(self) -> None:
-        for name in (
-            "horizon_steps",
-            "control_horizon_steps",
-            "sqp_max_iterations",
-            "force_substeps",
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ConfigError(f"must be an integer >= 1, got {value!r}", key=name, value=value)
-        if self.control_horizon_steps > self.horizon_steps:
-            raise ConfigError(
-                f"must not exceed horizon_steps = {self.horizon_steps}, got "
-                f"{self.control_horizon_steps}",
-                key="control_horizon_steps",
-                value=self.control_horizon_steps,
-            )
-        positive = (
-            "prediction_dt_s",
-            "rate_Hz",
-            "k_fm_N_per_m",
-            "terminal_tolerance_px",
-            "slack_penalty",
-            "sqp_tolerance_rad_s2",
-        )
-        non_negative = ("q_x", "q_u", "force_tolerance_N", "torque_margin_Nm")
-        for name in positive + non_negative:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(f"must be a number, got {value!r}", key=name, value=value)
-            ok = value > 0.0 if name in positive else value >= 0.0
-            if not (math.isfinite(value) and ok):
-                bound = "> 0" if name in positive else ">= 0"
-                raise ConfigError(
-                    f"must be finite and {bound}, got {value!r}", key=name, value=value
-                )
-        if self.q_x == 0.0 and self.q_u == 0.0:
-            raise ConfigError("q_x and q_u must not both be 0", key="q_x", value=0.0)
-        if self.mode not in ("sqp", "rti"):
-            raise ConfigError(
-                f"must be 'sqp' or 'rti', got {self.mode!r}", key="mode", value=self.mode
-            )
-        if self.solver not in SOLVERS:
-            raise ConfigError(
-                f"unknown solver {self.solver!r}; choose one of: {', '.join(SOLVERS)}",
-                key="solver",
-                value=self.solver,
-            )
-        if self.solver == "ipopt" and self.mode != "sqp":
-            raise ConfigError(
-                "mode 'rti' is a ProxSuite SQP mode; the ipopt solver always solves to convergence",
-                key="mode",
-                value=self.mode,
-            )
-        self.admittance_params()  # validates the admittance gains (ConfigError with the key)
+    rate_Hz: PositiveNum = 50.0
+    solver: SolverName = "proxsuite"
+    warm_start_shift: Bool = True
+    admittance: AdmittanceParams | None = AdmittanceParams()
+    sqp: SQPSettings = SQPSettings()
 
-    def admittance_params(self) -> AdmittanceParams:
-        """The :class:`~vampc.controllers.admittance.AdmittanceParams` of the ``admittance_*``."""
-        values = {f.name: getattr(self, f"admittance_{f.name}") for f in fields(AdmittanceParams)}
-        try:
-            return AdmittanceParams(**values)
-        except ConfigError as e:
-            key = f"admittance_{e.key}" if e.key else None
-            raise ConfigError(e.reason, key=key, value=e.value) from e
+    @field_validator("admittance", mode="before")
+    @classmethod
+    def _admittance_is_not_a_flag(cls, value: object) -> object:
+        if isinstance(value, bool):
+            raise ValueError(
+                f"'admittance: {str(value).lower()}' was replaced: give the admittance gains as a "
+                "mapping (admittance: {kp: 5.0e-4, ...}; {} for the defaults), or "
+                "'admittance: null' to switch the admittance off"
+            )
+        return value
 
     def programme(self, *, torque_and_force: bool) -> MPCProgramme:
-        """The :class:`~vampc.controllers.mpc.sqp.MPCProgramme` of these parameters."""
-        return MPCProgramme(
-            horizon_steps=self.horizon_steps,
-            control_horizon_steps=self.control_horizon_steps,
-            prediction_dt_s=self.prediction_dt_s,
-            q_x=self.q_x,
-            q_u=self.q_u,
-            k_fm_N_per_m=self.k_fm_N_per_m,
-            terminal_tolerance_px=self.terminal_tolerance_px,
-            force_tolerance_N=self.force_tolerance_N,
-            slack_penalty=self.slack_penalty,
-            torque_margin_Nm=self.torque_margin_Nm,
-            soft_torque_beyond_first=self.soft_torque_beyond_first,
+        """The :class:`~vampc.controllers.mpc.problem.MPCProgramme` of these parameters.
+
+        Args:
+            torque_and_force: Include the torque (Eq. 24-25) and force (Eq. 28) families.
+        """
+        return MPCProgramme.from_params(
+            self,
             torque_limits=torque_and_force,
             force_limit=torque_and_force,
-            force_substeps=self.force_substeps,
             force_first_interval_times_s=self.mpc_times_in_first_interval_s(),
         )
 
@@ -231,67 +172,85 @@ class MPCControllerParams:
 
 
 def make_solver(
-    name: str, context: ControllerContext, programme: MPCProgramme, params: MPCControllerParams
+    context: ControllerContext, programme: MPCProgramme, params: MPCControllerParams
 ) -> MPCSolver:
-    """Build the MPC solver called ``name`` (``proxsuite`` or ``ipopt``).
+    """Build the MPC solver that ``params.solver`` names (``proxsuite`` or ``ipopt``).
 
     Args:
-        name: Solver name (:data:`SOLVERS`).
         context: The controller's models and limits.
         programme: The programme.
-        params: The controller parameters (SQP mode, iterations, tolerance).
+        params: The controller parameters (``solver``; ``sqp`` for ProxSuite).
 
     Returns:
         The solver (built once; reuse it for every MPC call).
-
-    Raises:
-        ConfigError: For an unknown name.
     """
-    if name == "proxsuite":
-        from vampc.controllers.mpc.sqp import SQPSolver
-
-        return SQPSolver(
-            context,
-            programme,
-            mode=params.mode,
-            max_iterations=params.sqp_max_iterations,
-            step_tolerance_rad_s2=params.sqp_tolerance_rad_s2,
-        )
-    if name == "ipopt":
+    if params.solver == "ipopt":
         from vampc.controllers.mpc.ipopt import IpoptSolver
 
         return IpoptSolver(context, programme)
-    raise ConfigError(
-        f"unknown solver {name!r}; choose one of: {', '.join(SOLVERS)}", key="solver", value=name
-    )
+    from vampc.controllers.mpc.sqp import SQPSolver
+
+    return SQPSolver(context, programme, params.sqp)
+
+
+@dataclass(frozen=True, eq=False)
+class MPCStep:
+    """One MPC step of the closed loop, as passed to ``MPCController.on_step``.
+
+    Attributes:
+        stage: The data of the call (built by the controller).
+        initial_guess: The warm start passed to the solver, rad/s^2, shape (N_c, n), or None.
+        solution: The solver's solution.
+        wall_time_ms: Wall time of the whole step (building the stage and solving), ms.
+    """
+
+    stage: MPCStage
+    initial_guess: FloatArray | None
+    solution: MPCSolution
+    wall_time_ms: float
 
 
 class MPCController(Controller):
     """Visual-admittance MPC with a 1 kHz torque generator (see module docstring).
 
     Subclasses set ``name`` and ``torque_and_force`` (whether families T and F are stacked).
+    The solver is the one ``params.solver`` names, with ``params.sqp`` (:func:`make_solver`).
 
     Args:
         context: The controller's models, limits and references.
         params: The parameters (default :class:`MPCControllerParams`).
+        on_step: Called after every MPC step with its :class:`MPCStep` (stage, warm start,
+            solution, wall time), e.g. to record or time the steps (``vampc bench``); also
+            settable later as the attribute ``on_step``. It must not modify what it receives.
 
     Attributes:
+        programme: The programme (built once from ``params``).
         solver: The MPC solver (built once).
         torque_generator: The torque generator.
-        admittance: The visual admittance, or None when ``params.admittance`` is off.
+        admittance: The visual admittance, or None when ``params.admittance`` is None.
         solution: The last MPC solution, or None before the first call.
+        on_step: The MPC-step hook, or None.
     """
 
     Params: ClassVar[type] = MPCControllerParams
     torque_and_force: ClassVar[bool] = True
 
-    def __init__(self, context: ControllerContext, params: MPCControllerParams | None = None):
+    def __init__(
+        self,
+        context: ControllerContext,
+        params: MPCControllerParams | None = None,
+        *,
+        on_step: Callable[[MPCStep], None] | None = None,
+    ):
         super().__init__(context, params)
         p: MPCControllerParams = self.params
         self.programme = p.programme(torque_and_force=self.torque_and_force)
-        self.solver: MPCSolver = make_solver(p.solver, context, self.programme, p)
+        self.solver: MPCSolver = make_solver(context, self.programme, p)
         self.torque_generator = TorqueGenerator(context.robot, context.torque_limit_Nm)
-        self.admittance = VisualAdmittance(context, p.admittance_params()) if p.admittance else None
+        self.admittance = (
+            VisualAdmittance(context, p.admittance) if p.admittance is not None else None
+        )
+        self.on_step = on_step
         self.mpc_period_s = 1.0 / p.rate_Hz
         self._plant_dt_s = 1.0 / context.plant_rate_Hz
         self._dt_steps = p.prediction_dt_s * np.arange(1, p.horizon_steps + 1)
@@ -356,6 +315,7 @@ class MPCController(Controller):
 
     def _solve(self, obs: Observation, offset: FloatArray) -> None:
         """Solve the MPC of docs/mpc.md for this observation."""
+        start = time.perf_counter()
         p: MPCControllerParams = self.params
         ctx = self.context
         t = obs.t_s
@@ -390,6 +350,9 @@ class MPCController(Controller):
                 else self.solution.u
             )
         self.solution = self.solver.solve(stage, guess)
+        if self.on_step is not None:
+            wall_ms = 1e3 * (time.perf_counter() - start)
+            self.on_step(MPCStep(stage, guess, self.solution, wall_ms))
         self._solve_time_s = t
         # Next solve on the MPC grid (no drift): first grid time after t.
         if math.isinf(self._next_solve_s):

@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from vampc.controllers.mpc.constraints import torque_bounds_Nm
 from vampc.controllers.mpc.prediction import find_contact_plane
 from vampc.controllers.mpc.problem import (
     CONSTRAINT_FAMILIES,
@@ -99,9 +100,12 @@ class IpoptSolver:
         ipopt_options: Further IPOPT options (names without the ``ipopt.`` prefix), override the
             defaults above.
 
+    :meth:`solve` and :meth:`evaluate` do not check their stage: check a stage built by hand with
+    :func:`~vampc.controllers.mpc.problem.check_stage` first.
+
     Raises:
-        ControllerError: If the horizons are invalid or the limits or the feature model do not
-            fit the robot.
+        ControllerError: If the limits or the feature model do not fit the robot.
+        ConfigError: If the torque margin leaves no room within the torque limits.
         RobotModelError: If the robot model was not built from a URDF file (the CasADi model is
             built from the same file).
         SolverError: If CasADi cannot build the NLP (the CasADi error is chained).
@@ -130,10 +134,8 @@ class IpoptSolver:
         self.warm_start = bool(warm_start)
         robot = context.robot
         n = self.n = int(robot.n)
-        n_p = self.horizon_steps = int(programme.horizon_steps)
-        n_c = self.control_horizon_steps = int(programme.control_horizon_steps)
-        if not 1 <= n_c <= n_p:
-            raise ControllerError(f"need 1 <= N_c <= N_p, got N_c = {n_c}, N_p = {n_p}")
+        self.horizon_steps = programme.horizon_steps
+        self.control_horizon_steps = programme.control_horizon_steps
         m = self.m = int(context.features.dim)
         self.substeps = force_substep_schedule(programme)
 
@@ -156,7 +158,9 @@ class IpoptSolver:
         self._dq_limit = per_joint(context.velocity_limit_rad_s, "velocity limit")
         self._s_lower = per_feature(context.image_lower_px, "image lower bound")
         self._s_upper = per_feature(context.image_upper_px, "image upper bound")
-        margin = float(programme.torque_margin_Nm)
+        margin = programme.torque_margin_Nm
+        if programme.torque_limits:
+            torque_bounds_Nm(self._torque_limit, margin)  # ConfigError if no room is left
         self._tau_upper = self._torque_limit - margin
         self._tau_lower = -self._torque_limit + margin
 
@@ -367,7 +371,7 @@ class IpoptSolver:
             The solution; ``sqp_iterations`` holds IPOPT's iteration count, ``qp_iterations`` 0.
 
         Raises:
-            ControllerError: If an array of ``stage`` or ``initial_guess`` has the wrong shape.
+            ControllerError: If ``initial_guess`` has the wrong shape.
             SolverError: If IPOPT fails (infeasible hard rows, restoration failure, evaluation
                 errors); the IPOPT return status is attached.
         """
@@ -451,7 +455,7 @@ class IpoptSolver:
             smoothed).
 
         Raises:
-            ControllerError: If an array has the wrong shape.
+            ControllerError: If ``u`` has the wrong shape.
         """
         prog = self.programme
         plan = np.asarray(u, dtype=np.float64)
@@ -507,24 +511,14 @@ class IpoptSolver:
     # ---------------------------------------------------------------- helpers
 
     def _parameters(self, stage: MPCStage) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """The NLP parameters ``p`` and constraint bounds of one call."""
-        n, m, n_p = self.n, self.m, self.horizon_steps
-
-        def array(value: Any, shape: tuple[int, ...], what: str) -> FloatArray:
-            result = np.asarray(value, dtype=np.float64)
-            if result.shape != shape:
-                raise ControllerError(
-                    f"MPCStage.{what} must have shape {shape}, got {result.shape}"
-                )
-            return result
-
-        q0 = array(stage.q0, (n,), "q0")
-        dq0 = array(stage.dq0, (n,), "dq0")
-        s0 = array(stage.features_px, (m,), "features_px")
-        force0 = array(stage.force_world_N, (3,), "force_world_N")
-        direction = array(stage.force_direction_world, (3,), "force_direction_world")
-        s_ref = array(stage.reference_features_px, (n_p, m), "reference_features_px")
-        force_upper = array(stage.force_upper_N, (n_p,), "force_upper_N")
+        """The NLP parameters ``p`` and constraint bounds of one call (stage not checked)."""
+        q0 = np.asarray(stage.q0, dtype=np.float64)
+        dq0 = np.asarray(stage.dq0, dtype=np.float64)
+        s0 = np.asarray(stage.features_px, dtype=np.float64)
+        force0 = np.asarray(stage.force_world_N, dtype=np.float64)
+        direction = np.asarray(stage.force_direction_world, dtype=np.float64)
+        s_ref = np.asarray(stage.reference_features_px, dtype=np.float64)
+        force_upper = np.asarray(stage.force_upper_N, dtype=np.float64)
         force_upper_sub = force_substep_upper(stage, self.substeps)
 
         norm = float(np.linalg.norm(direction))

@@ -60,6 +60,7 @@ __all__ = [
     "PredictionMatrices",
     "Predictor",
     "find_contact_plane",
+    "predict_states",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -136,6 +137,44 @@ class PredictionMatrices:
         for a in (q_from_u, dq_from_u, selection, step_time, sub_q, sub_time):
             a.setflags(write=False)
         return cls(q_from_u, dq_from_u, selection, step_time, sub_q, sub_time)
+
+
+def predict_states(
+    q0: FloatArray,
+    dq0: FloatArray,
+    u_flat: FloatArray,
+    matrices: PredictionMatrices,
+    *,
+    q_out: FloatArray | None = None,
+    dq_out: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """The predicted joint states of Eq. 23, condensed: affine in the plan U (docs/mpc.md).
+
+    With piecewise-constant accelerations ``u_i = u_{min(i, N_c - 1)}`` integrated exactly over
+    steps of ``dt``::
+
+        q_i  = q0 + i dt dq0 + S_q,i  U        (Eq. 23)
+        dq_i = dq0 + S_dq,i U
+
+    Args:
+        q0: Measured joint positions, rad, shape (n,).
+        dq0: Measured joint velocities, rad/s, shape (n,).
+        u_flat: The plan U = (u_0, ..., u_{N_c-1}), rad/s^2, shape (N_c n,).
+        matrices: The condensing matrices S_q, S_dq (:meth:`PredictionMatrices.build`).
+        q_out: Buffer for q, shape (N_p + 1, n), or None for a new array.
+        dq_out: Buffer for dq, shape (N_p + 1, n), or None for a new array.
+
+    Returns:
+        ``(q, dq)``: q_0 .. q_N_p, rad, and dq_0 .. dq_N_p, rad/s, shape (N_p + 1, n) each
+        (row 0 is the measured state).
+    """
+    # Eq. 23: q_i = q0 + i dt dq0 + S_q,i U, dq_i = dq0 + S_dq,i U.
+    q = np.matmul(matrices.q_from_u, u_flat, out=q_out)
+    q += q0
+    q += matrices.step_time_s[:, None] * dq0
+    dq = np.matmul(matrices.dq_from_u, u_flat, out=dq_out)
+    dq += dq0
+    return q, dq
 
 
 @dataclass(eq=False, slots=True)
@@ -410,17 +449,7 @@ class Predictor:
         environment: Environment,
         programme: MPCProgramme,
     ) -> None:
-        n_p, n_c = int(programme.horizon_steps), int(programme.control_horizon_steps)
-        if n_p < 1 or not 1 <= n_c <= n_p:
-            raise ControllerError(
-                f"MPC horizons must satisfy 1 <= N_c <= N_p, got N_c = {n_c}, N_p = {n_p}"
-            )
-        if not programme.prediction_dt_s > 0.0:
-            raise ControllerError(
-                f"MPC prediction_dt_s must be > 0, got {programme.prediction_dt_s}"
-            )
-        if not programme.k_fm_N_per_m > 0.0:
-            raise ControllerError(f"MPC k_fm_N_per_m must be > 0, got {programme.k_fm_N_per_m}")
+        n_p, n_c = programme.horizon_steps, programme.control_horizon_steps
         if int(features.robot.n) != int(robot.n):
             raise ControllerError(
                 f"feature model is built on a robot with {features.robot.n} joints, the MPC "
@@ -523,28 +552,17 @@ class Predictor:
         ``penetration_m(p(q0))``; ``sigma(q0)`` and ``p(q0)`` are evaluated with state 0 of each
         :meth:`linearise` (``q_0 = q0`` for every U).
 
+        The stage is not checked (the controller builds it correct by construction; see
+        :func:`~vampc.controllers.mpc.problem.check_stage` for a stage built by hand).
+
         Args:
             stage: The MPC call's data.
-
-        Raises:
-            ControllerError: If a state array has the wrong shape or is not finite.
         """
         q0 = np.asarray(stage.q0, dtype=np.float64)
         dq0 = np.asarray(stage.dq0, dtype=np.float64)
         s0 = np.asarray(stage.features_px, dtype=np.float64)
         f0 = np.asarray(stage.force_world_N, dtype=np.float64)
         d = np.asarray(stage.force_direction_world, dtype=np.float64)
-        for name, arr, shape in (
-            ("q0", q0, (self.n,)),
-            ("dq0", dq0, (self.n,)),
-            ("features_px", s0, (self.m,)),
-            ("force_world_N", f0, (3,)),
-            ("force_direction_world", d, (3,)),
-        ):
-            if arr.shape != shape:
-                raise ControllerError(f"MPC stage: {name} must have shape {shape}, got {arr.shape}")
-            if not np.isfinite(arr).all():
-                raise ControllerError(f"MPC stage: {name} must be finite, got {arr}")
         self._q0[:] = q0
         self._dq0[:] = dq0
         self._s0[:] = s0
@@ -561,6 +579,11 @@ class Predictor:
     def linearise(self, u_flat: FloatArray, out: Linearisation) -> Linearisation:
         """Evaluate the prediction at the guess ``U`` and its derivatives, into ``out``.
 
+        The states of Eq. 23 (:func:`predict_states`), then one Pinocchio pass per predicted
+        state (:meth:`_dynamics_and_frames`), the features, the force along ``d`` with its
+        torque (:meth:`_force`) and the torque derivative (:meth:`_torque_jacobian`).
+        ``u_flat`` is not checked (shape (N_c n,), from :meth:`allocate`'s dimensions).
+
         Args:
             u_flat: The guess U = (u_0, ..., u_{N_c-1}), rad/s^2, shape (N_c n,).
             out: Buffers to fill (from :meth:`allocate`).
@@ -569,28 +592,47 @@ class Predictor:
             ``out``.
 
         Raises:
-            ControllerError: If :meth:`set_stage` has not been called or U has a wrong shape.
+            ControllerError: If :meth:`set_stage` has not been called.
             CameraError: If a predicted feature point falls behind the camera.
         """
         if not self._stage_set:
             raise ControllerError("Predictor.linearise called before set_stage")
-        if u_flat.shape != (self.n_u,):
-            raise ControllerError(f"MPC plan must have shape ({self.n_u},), got {u_flat.shape}")
         mats = self.matrices
-        n_p = self.horizon_steps
-        model, data = self._model, self._data
         out.u_flat[:] = u_flat
         np.matmul(mats.input_selection, u_flat, out=out.u_steps)
-        # Eq. 23 condensed: q_i = q0 + i dt dq0 + S_q,i U, dq_i = dq0 + S_dq,i U.
-        q, dq, u_steps = out.q, out.dq, out.u_steps
-        np.matmul(mats.q_from_u, u_flat, out=q)
-        q += self._q0
-        q += mats.step_time_s[:, None] * self._dq0
-        np.matmul(mats.dq_from_u, u_flat, out=dq)
-        dq += self._dq0
+        predict_states(self._q0, self._dq0, u_flat, mats, q_out=out.q, dq_out=out.dq)  # Eq. 23
+        self._dynamics_and_frames(out)
+        ee_jac, ee_rot, ee_pos = self._ee_jac, self._ee_rot, out.ee_position_world
 
-        # One Pinocchio pass per predicted state: RNEA derivatives (tau, dtau/dq, dtau/ddq, M,
-        # placements, joint Jacobians), then the frames the features and the force need.
+        # Features: s_i = s0 + sigma(q_i) - sigma(q0) (docs/mpc.md), ds_i/dU = J_s(q_i) S_q,i.
+        if self._world_points:
+            frames: tuple[FloatArray | None, ...] = (None, None, None)
+        elif self._points_on_ee:
+            frames = (ee_rot, ee_pos, ee_jac)
+        else:
+            frames = (self._f_rot, self._f_pos, self._f_jac)
+        if self._m_fid is not None:
+            frames = (*frames, self._m_rot, self._m_pos, self._m_jac)
+        sigma, js = self._batched.evaluate(*frames)
+        out.s[0] = self._s0
+        np.add(sigma[1:], self._s0 - sigma[0], out=out.s[1:])
+        np.matmul(js, mats.q_from_u, out=out.ds_du)  # row 0: S_q,0 = 0
+
+        self._force(u_flat, out)
+        self._torque_jacobian(out)
+        return out
+
+    def _dynamics_and_frames(self, out: Linearisation) -> None:
+        """One Pinocchio pass per predicted state: tau, dtau/dq, dtau/ddq, M, the tool's frame.
+
+        RNEA derivatives (which leave the placements and joint Jacobians in the workspace) for
+        the states 0 .. N_p - 1, the joint Jacobians for the last one; then the Jacobian and
+        placement of the end effector (and of the points' frame and the camera mount, if they
+        differ from it).
+        """
+        model, data = self._model, self._data
+        n_p = self.horizon_steps
+        q, dq, u_steps = out.q, out.dq, out.u_steps
         rnea_derivatives = pin.computeRNEADerivatives
         frame_jacobian = pin.getFrameJacobian
         frame_placement = pin.updateFramePlacement
@@ -617,54 +659,15 @@ class Predictor:
         li, lj = self._lower_i, self._lower_j
         mass[:, li, lj] = mass[:, lj, li]
 
-        # Features: s_i = s0 + sigma(q_i) - sigma(q0) (docs/mpc.md), ds_i/dU = J_s(q_i) S_q,i.
-        if self._world_points:
-            frames: tuple[FloatArray | None, ...] = (None, None, None)
-        elif self._points_on_ee:
-            frames = (ee_rot, ee_pos, ee_jac)
-        else:
-            frames = (self._f_rot, self._f_pos, self._f_jac)
-        if self._m_fid is not None:
-            frames = (*frames, self._m_rot, self._m_pos, self._m_jac)
-        sigma, js = self._batched.evaluate(*frames)
-        out.s[0] = self._s0
-        np.add(sigma[1:], self._s0 - sigma[0], out=out.s[1:])
-        np.matmul(js, mats.q_from_u, out=out.ds_du)  # row 0: S_q,0 = 0
+    def _force(self, u_flat: FloatArray, out: Linearisation) -> None:
+        """Force along d (Eq. 10 with K_M = K_D = 0) at the grid and the sub-steps, and J^T f.
 
-        # Force along d (Eq. 10 with K_M = K_D = 0): phi_i = phi0 + d . (p_i - p_0).
+        ``phi_i = phi0 + d . (p_i - p_0)``, ``F_i = K_fm max(0, phi_i)``; in contact, ``+ J^T f_i``
+        on the torques (Eq. 24) and its derivative on ``dtau/dq``.
+        """
         plane = self._plane
         out.has_force_model = plane is not None
-        if plane is not None:
-            d = self._direction
-            k = self.k_fm_N_per_m
-            if self._measured_normal_force_N > 0.0:
-                self._phi0 = self._measured_normal_force_N / k
-            else:
-                self._phi0 = plane.penetration_m(ee_pos[0])
-            np.matmul(d, ee_jac[:, :3, :], out=self._jp_d)
-            np.matmul(ee_pos, d, out=out.phi)
-            out.phi += self._phi0 - out.phi[0]
-            out.phi[0] = self._phi0
-            np.matmul(self._jp_d[:, None, :], mats.q_from_u, out=out.dphi_du[:, None, :])
-            np.maximum(out.phi, 0.0, out=out.force_N)
-            out.force_N *= k
-            if self.n_substeps:
-                self._linearise_substeps(u_flat, out)
-            for i in range(n_p):
-                f_i = float(out.force_N[i])
-                if f_i <= 0.0:
-                    continue
-                # Eq. 24: + J^T f_i with f_i = F_i d.
-                tau[i] += f_i * self._jp_d[i]
-                if i == 0:
-                    continue  # q_0 is fixed: its derivatives do not enter dtau/dU
-                # d(J^T f)/dq at fixed f (auxiliary model) + J^T (df/dq), df/dq = K d d^T J.
-                self._aux_model.gravity = pin.Motion(-f_i * d, self._zero3)
-                dtau_dq[i] += pin.computeGeneralizedGravityDerivatives(
-                    self._aux_model, self._aux_data, q[i]
-                )
-                dtau_dq[i] += k * np.outer(self._jp_d[i], self._jp_d[i])
-        else:
+        if plane is None:
             self._phi0 = -np.inf
             out.phi[:] = -np.inf
             out.dphi_du[:] = 0.0
@@ -674,12 +677,47 @@ class Predictor:
             out.substep_phi[:] = -np.inf
             out.substep_dphi_du[:] = 0.0
             out.substep_force_N[:] = 0.0
+            return
+        mats = self.matrices
+        q, tau, dtau_dq = out.q, out.tau, self._dtau_dq
+        ee_pos = out.ee_position_world
+        d = self._direction
+        k = self.k_fm_N_per_m
+        if self._measured_normal_force_N > 0.0:
+            self._phi0 = self._measured_normal_force_N / k
+        else:
+            self._phi0 = plane.penetration_m(ee_pos[0])
+        np.matmul(d, self._ee_jac[:, :3, :], out=self._jp_d)
+        np.matmul(ee_pos, d, out=out.phi)
+        out.phi += self._phi0 - out.phi[0]
+        out.phi[0] = self._phi0
+        np.matmul(self._jp_d[:, None, :], mats.q_from_u, out=out.dphi_du[:, None, :])
+        np.maximum(out.phi, 0.0, out=out.force_N)
+        out.force_N *= k
+        if self.n_substeps:
+            self._linearise_substeps(u_flat, out)
+        for i in range(self.horizon_steps):
+            f_i = float(out.force_N[i])
+            if f_i <= 0.0:
+                continue
+            # Eq. 24: + J^T f_i with f_i = F_i d.
+            tau[i] += f_i * self._jp_d[i]
+            if i == 0:
+                continue  # q_0 is fixed: its derivatives do not enter dtau/dU
+            # d(J^T f)/dq at fixed f (auxiliary model) + J^T (df/dq), df/dq = K d d^T J.
+            self._aux_model.gravity = pin.Motion(-f_i * d, self._zero3)
+            dtau_dq[i] += pin.computeGeneralizedGravityDerivatives(
+                self._aux_model, self._aux_data, q[i]
+            )
+            dtau_dq[i] += k * np.outer(self._jp_d[i], self._jp_d[i])
 
-        # dtau_i/dU = dtau/dq S_q,i + dtau/ddq S_dq,i + M(q_i) E_i.
-        np.matmul(dtau_dq, mats.q_from_u[:n_p], out=out.dtau_du)
-        out.dtau_du += dtau_dv @ mats.dq_from_u[:n_p]
-        out.dtau_du += mass @ mats.input_selection
-        return out
+    def _torque_jacobian(self, out: Linearisation) -> None:
+        """``dtau_i/dU = dtau/dq S_q,i + dtau/ddq S_dq,i + M(q_i) E_i`` (Eq. 24 differentiated)."""
+        mats = self.matrices
+        n_p = self.horizon_steps
+        np.matmul(self._dtau_dq, mats.q_from_u[:n_p], out=out.dtau_du)
+        out.dtau_du += self._dtau_dv @ mats.dq_from_u[:n_p]
+        out.dtau_du += self._mass @ mats.input_selection
 
     def _substep_states(self, u_flat: FloatArray, out: Linearisation) -> FloatArray:
         """q(tau_k) = q0 + tau_k dq0 + S_q(tau_k) U into ``out.substep_q`` (returned)."""

@@ -1,7 +1,9 @@
 """The MPC programme of docs/mpc.md as data: what every MPC solver of vampc takes and returns.
 
-- :class:`MPCProgramme`: the static definition of the nonlinear programme (horizons, weights,
-  tolerances, which constraint families are present, the force sub-steps). Built once per
+- :class:`MPCProgrammeParams`: the user-facing parameters of the programme (horizons, weights,
+  tolerances, the force sub-steps), the top level of the MPC controllers' parameters.
+- :class:`MPCProgramme`: the static definition of the nonlinear programme: those parameters plus
+  which constraint families are present and the first interval's force times. Built once per
   controller.
 - :class:`MPCStage`: the data of one MPC call (measured state, references, force bounds).
 - :class:`MPCSolution`: what a solve returns (plan, predicted trajectories, diagnostics).
@@ -12,30 +14,49 @@
   :class:`~vampc.controllers.mpc.sqp.SQPSolver` (ProxSuite) and
   :class:`~vampc.controllers.mpc.ipopt.IpoptSolver` (CasADi/IPOPT).
 - :class:`SQPSettings`: the settings of the ProxSuite SQP.
+- :func:`check_stage`: the check of a hand-built stage (the solvers do not check theirs).
 - :func:`shift_plan`: the warm start of the next call.
 
-This module imports no solver: the predictor, the constraint rows and both solvers import it.
+The parameter classes check their values on construction (:mod:`vampc.params`): a programme or
+settings object that exists is valid, and nothing downstream checks it again. This module imports
+no solver: the predictor, the constraint rows and both solvers import it.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import Literal, Protocol, runtime_checkable
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Annotated, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import Field, ValidationInfo, field_validator
 
+from vampc.controllers.mpc.substeps import SUBSTEP_MERGE_FRACTION, force_substep_schedule
 from vampc.errors import ControllerError
+from vampc.params import (
+    Bool,
+    NonNegativeNum,
+    Num,
+    PositiveInt,
+    PositiveNum,
+    params_dataclass,
+)
+
+if TYPE_CHECKING:
+    from vampc.controllers.base import ControllerContext
 
 __all__ = [
     "CONSTRAINT_FAMILIES",
     "MPCEvaluation",
     "MPCProgramme",
+    "MPCProgrammeParams",
     "MPCSolution",
     "MPCSolver",
     "MPCStage",
     "SQPSettings",
+    "check_stage",
     "shift_plan",
 ]
 
@@ -55,47 +76,124 @@ CONSTRAINT_FAMILIES: tuple[str, ...] = (
 )
 
 
-@dataclass(frozen=True)
-class MPCProgramme:
-    """Static definition of the nonlinear programme of docs/mpc.md (one per controller).
+@params_dataclass
+class MPCProgrammeParams:
+    """The user-facing parameters of the programme of docs/mpc.md (Section 5.1).
+
+    The top level of the ``proposed`` / ``classical`` controller parameters
+    (:class:`~vampc.controllers.mpc.controller.MPCControllerParams` extends this class);
+    :class:`MPCProgramme` adds the structure the controller derives from its class and rate.
 
     Attributes:
-        horizon_steps: Prediction horizon N_p (>= 1).
-        control_horizon_steps: Control horizon N_c (1 <= N_c <= N_p); u_i = u_{N_c-1} for i >= N_c.
-        prediction_dt_s: Prediction step dt, s.
-        q_x: Feature weight, Q_x = Q_p = q_x I (Eq. 21), 1/px^2.
-        q_u: Input weight, Q_u = q_u I (Eq. 21), 1/(rad/s^2)^2.
-        k_fm_N_per_m: Predictor's contact stiffness K_fm (Eq. 23), N/m.
-        terminal_tolerance_px: delta_tc of Eq. 26, px.
-        force_tolerance_N: delta_f of Eq. 28, N.
+        horizon_steps: Prediction horizon N_p (paper: 6).
+        control_horizon_steps: Control horizon N_c, 1 <= N_c <= N_p (paper: 5); u_i = u_{N_c-1}
+            for i >= N_c.
+        prediction_dt_s: Prediction step dt, s (paper: 0.1).
+        q_x: Feature weight Q_x = Q_p = q_x I (Eq. 21), 1/px^2 (paper: 1000).
+        q_u: Input weight Q_u = q_u I (Eq. 21), 1/(rad/s^2)^2 (paper: 0.001); q_x and q_u must
+            not both be 0.
+        k_fm_N_per_m: Predictor contact stiffness K_fm (Eq. 23), N/m (paper: 10000).
+        terminal_tolerance_px: delta_tc of Eq. 26, px (paper: 100).
+        force_tolerance_N: delta_f of Eq. 28, N (not given by the paper; 0.5).
+        force_substeps: S: the force rows (Eq. 28) hold at the grid points, at the MPC times
+            ``k / rate_Hz`` inside the first interval, and at the S - 1 interior points
+            ``i dt + j dt / S`` of every later interval. 1: no points in the later intervals.
+            Default 2 (their midpoints; docs/mpc.md for the cost of larger S).
         slack_penalty: rho, exact-penalty weight per unit of slack (each family's unit).
-        torque_margin_Nm: m_T, torque rows use [T_min + m_T, T_max - m_T], N m.
+        torque_margin_Nm: m_T, torque rows use [T_min + m_T, T_max - m_T], N m. Not in the paper:
+            a robustness margin for the drift of the measured state during the 20 ms between MPC
+            updates (the torque generator recomputes the torque at 1 kHz); without it the
+            commanded torque exceeds 20 N m by about 0.13 N m in the paper scenario.
         soft_torque_beyond_first: Torque rows of steps i >= 1 get slacks (step 0 stays hard).
+    """
+
+    horizon_steps: PositiveInt = 6
+    control_horizon_steps: PositiveInt = 5
+    prediction_dt_s: PositiveNum = 0.1
+    q_x: NonNegativeNum = 1000.0
+    q_u: NonNegativeNum = 0.001
+    k_fm_N_per_m: PositiveNum = 10000.0
+    terminal_tolerance_px: PositiveNum = 100.0
+    force_tolerance_N: NonNegativeNum = 0.5
+    force_substeps: PositiveInt = 2
+    slack_penalty: PositiveNum = 1e6
+    torque_margin_Nm: NonNegativeNum = 0.5
+    soft_torque_beyond_first: Bool = True
+
+    @field_validator("control_horizon_steps")
+    @classmethod
+    def _control_horizon(cls, value: int, info: ValidationInfo) -> int:
+        n_p = info.data.get("horizon_steps")
+        if n_p is not None and value > n_p:
+            raise ValueError(f"must not exceed horizon_steps = {n_p}, got {value}")
+        return value
+
+    @field_validator("q_u")
+    @classmethod
+    def _weights(cls, value: float, info: ValidationInfo) -> float:
+        if value == 0.0 and info.data.get("q_x") == 0.0:
+            raise ValueError("q_x and q_u must not both be 0")
+        return value
+
+
+@params_dataclass
+class MPCProgramme(MPCProgrammeParams):
+    """Static definition of the nonlinear programme of docs/mpc.md (one per controller).
+
+    The parameters of :class:`MPCProgrammeParams` plus the programme's structure, which the MPC
+    controller sets from its class and rate (:meth:`from_params`) and a direct user of a solver
+    may set by hand. Checked on construction (:class:`~vampc.errors.ConfigError` naming the key).
+
+    Attributes:
         torque_limits: Include family T (False for the ``classical`` controller).
         force_limit: Include family F (False for the ``classical`` controller).
-        force_substeps: S >= 1: the force rows also hold at the S - 1 interior points
-            ``i dt + j dt / S`` of the prediction intervals (1: at the grid points only).
         force_first_interval_times_s: If not empty, the times in ``(0, dt)`` at which the force
             rows hold inside the first interval instead of its S - 1 points (offsets from the
             call; the controller passes the MPC times ``k / rate_Hz``, the part of the plan the
             closed loop executes before the first grid point).
     """
 
-    horizon_steps: int = 6
-    control_horizon_steps: int = 5
-    prediction_dt_s: float = 0.1
-    q_x: float = 1000.0
-    q_u: float = 0.001
-    k_fm_N_per_m: float = 10000.0
-    terminal_tolerance_px: float = 100.0
-    force_tolerance_N: float = 0.5
-    slack_penalty: float = 1e6
-    torque_margin_Nm: float = 0.0
-    soft_torque_beyond_first: bool = True
-    torque_limits: bool = True
-    force_limit: bool = True
-    force_substeps: int = 2
-    force_first_interval_times_s: tuple[float, ...] = ()
+    torque_limits: Bool = True
+    force_limit: Bool = True
+    force_first_interval_times_s: tuple[Num, ...] = ()
+
+    @field_validator("force_first_interval_times_s")
+    @classmethod
+    def _first_interval_times(
+        cls, value: tuple[float, ...], info: ValidationInfo
+    ) -> tuple[float, ...]:
+        dt = info.data.get("prediction_dt_s")
+        if dt is not None:
+            tol = SUBSTEP_MERGE_FRACTION * dt
+            for x in value:
+                if not tol < x < dt - tol:
+                    raise ValueError(f"must lie inside (0, dt = {dt}) s, got {x!r}")
+        return value
+
+    @classmethod
+    def from_params(
+        cls,
+        params: MPCProgrammeParams,
+        *,
+        torque_limits: bool,
+        force_limit: bool,
+        force_first_interval_times_s: tuple[float, ...] = (),
+    ) -> MPCProgramme:
+        """The programme of ``params`` (the fields of :class:`MPCProgrammeParams`) and a structure.
+
+        Args:
+            params: The parameters (any subclass: only the programme's fields are read).
+            torque_limits: Include family T.
+            force_limit: Include family F.
+            force_first_interval_times_s: The first interval's force times, s.
+        """
+        values = {f.name: getattr(params, f.name) for f in fields(MPCProgrammeParams)}
+        return cls(
+            **values,
+            torque_limits=torque_limits,
+            force_limit=force_limit,
+            force_first_interval_times_s=force_first_interval_times_s,
+        )
 
 
 @dataclass(frozen=True)
@@ -255,17 +353,21 @@ def shift_plan(u: FloatArray, elapsed_s: float, dt_s: float) -> FloatArray:
     return (1.0 - frac) * u[idx] + frac * u[nxt]
 
 
-@dataclass(frozen=True)
+@params_dataclass
 class SQPSettings:
-    """Settings of :class:`SQPSolver`.
+    """Settings of :class:`~vampc.controllers.mpc.sqp.SQPSolver` (the ``sqp`` block of the MPC).
 
     Attributes:
-        mode: ``"sqp"`` (iterate to convergence) or ``"rti"`` (one QP per call).
-        max_iterations: Cap on the SQP iterations (QPs) per call.
+        mode: ``"rti"`` (real-time iteration: one linearisation and QP per MPC call, warm
+            started from the shifted previous plan; the default) or ``"sqp"`` (iterate to
+            ``step_tolerance_rad_s2`` or ``max_iterations``). Both give the same closed loop on
+            the paper scenario (docs/performance.md); RTI meets the real-time targets, SQP to
+            convergence does not in the contact phase.
+        max_iterations: Cap on the SQP iterations (QPs) per call (mode ``sqp``).
         step_tolerance_rad_s2: Stop when ``||alpha dU||_inf`` falls below, rad/s^2.
         line_search: Backtrack on the L1 merit (else always take the full step).
-        max_backtracks: Halvings of the step before the smallest one is taken anyway.
-        armijo: Sufficient-decrease fraction of the QP model's predicted decrease.
+        max_backtracks: Halvings of the step before the smallest one is taken anyway (>= 0).
+        armijo: Sufficient-decrease fraction of the QP model's predicted decrease, in (0, 1).
         qp_eps_abs: ProxSuite absolute tolerance (on the QP rows scaled to unit norm, so about
             rad/s^2 along each row's normal; :class:`~vampc.controllers.mpc.qp.SoftQP`). 1e-6
             is three orders below ``step_tolerance_rad_s2``; 1e-7 made the degenerate QPs of a
@@ -274,21 +376,60 @@ class SQPSettings:
         qp_max_iterations: ProxSuite iteration cap per QP.
     """
 
-    mode: Literal["sqp", "rti"] = "sqp"
-    max_iterations: int = 10
-    step_tolerance_rad_s2: float = 1e-3
-    line_search: bool = True
-    max_backtracks: int = 6
-    armijo: float = 1e-4
-    qp_eps_abs: float = 1e-6
-    qp_max_iterations: int = 1000
+    mode: Literal["sqp", "rti"] = "rti"
+    max_iterations: PositiveInt = 10
+    step_tolerance_rad_s2: PositiveNum = 1e-3
+    line_search: Bool = True
+    max_backtracks: Annotated[int, Field(strict=True, ge=0)] = 6
+    armijo: Annotated[float, Field(strict=True, gt=0.0, lt=1.0)] = 1e-4
+    qp_eps_abs: PositiveNum = 1e-6
+    qp_max_iterations: PositiveInt = 1000
 
-    def __post_init__(self) -> None:
-        if self.mode not in ("sqp", "rti"):
-            raise ControllerError(f"SQP mode must be 'sqp' or 'rti', got {self.mode!r}")
-        if self.max_iterations < 1:
-            raise ControllerError(f"SQP max_iterations must be >= 1, got {self.max_iterations}")
-        if not self.step_tolerance_rad_s2 > 0.0:
-            raise ControllerError(
-                f"SQP step_tolerance_rad_s2 must be > 0, got {self.step_tolerance_rad_s2}"
-            )
+
+def check_stage(
+    stage: MPCStage, programme: MPCProgramme, context: ControllerContext | None = None
+) -> None:
+    """Check a hand-built :class:`MPCStage` against a programme (and a controller context).
+
+    The solvers do not check their stages (the MPC controller builds them correct by
+    construction, and the check would run at every call): call this first on a stage built by
+    hand.
+
+    Args:
+        stage: The data of one MPC call.
+        programme: The programme the stage is for (N_p, the force sub-steps).
+        context: If given, the joint count and feature dimension must also match its robot and
+            feature model; else they are read from ``stage.q0`` and ``stage.features_px``.
+
+    Raises:
+        ControllerError: Naming the first field of the stage with a wrong shape or a non-finite
+            value (NaN force bounds; +-inf force bounds mean no bound and are allowed).
+    """
+    if context is not None:
+        n, m = int(context.robot.n), int(context.features.dim)
+    else:
+        n, m = (int(np.size(stage.q0)), int(np.size(stage.features_px)))
+    n_p = programme.horizon_steps
+    if not math.isfinite(stage.t_s):
+        raise ControllerError(f"MPC stage: t_s must be finite, got {stage.t_s}")
+    n_sub = force_substep_schedule(programme).count
+    arrays: tuple[tuple[str, object, tuple[int, ...], bool], ...] = (
+        ("q0", stage.q0, (n,), True),
+        ("dq0", stage.dq0, (n,), True),
+        ("features_px", stage.features_px, (m,), True),
+        ("force_world_N", stage.force_world_N, (3,), True),
+        ("force_direction_world", stage.force_direction_world, (3,), True),
+        ("reference_features_px", stage.reference_features_px, (n_p, m), True),
+        ("force_upper_N", stage.force_upper_N, (n_p,), False),
+        ("force_upper_substeps_N", stage.force_upper_substeps_N, (n_sub,), False),
+    )
+    for name, value, shape, finite in arrays:
+        if value is None and name == "force_upper_substeps_N":
+            continue
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != shape:
+            raise ControllerError(f"MPC stage: {name} must have shape {shape}, got {arr.shape}")
+        if finite and not np.all(np.isfinite(arr)):
+            raise ControllerError(f"MPC stage: {name} must be finite, got {arr.tolist()}")
+        if not finite and np.any(np.isnan(arr)):
+            raise ControllerError(f"MPC stage: {name} must not be NaN, got {arr.tolist()}")

@@ -1,17 +1,8 @@
 """Sequential quadratic programming on ProxSuite for the MPC programme of docs/mpc.md.
 
-This module also writes down the interface every MPC solver of vampc implements (the SQP here and
-the CasADi/IPOPT reference in ``vampc/controllers/mpc/ipopt.py``):
-
-- :class:`MPCProgramme`: the static definition of the nonlinear programme (horizons, weights,
-  tolerances, which constraint families are present, the force sub-steps). Built once per
-  controller; :func:`force_substep_schedule` lists its force sub-steps.
-- :class:`MPCStage`: the data of one MPC call (measured state, references, force bounds).
-- :class:`MPCSolution`: what a solve returns (plan, predicted trajectories, diagnostics).
-- :class:`MPCEvaluation`: the exact nonlinear cost and constraint violations at a given plan.
-- :class:`MPCSolver`: the protocol, ``solver = Cls(context, programme, **options)``,
-  ``solver.reset()``, ``solver.solve(stage, initial_guess=None) -> MPCSolution``,
-  ``solver.evaluate(stage, u) -> MPCEvaluation``.
+The programme, the stage, the solution and the solver protocol are in
+:mod:`vampc.controllers.mpc.problem`; the CasADi/IPOPT reference is
+:mod:`vampc.controllers.mpc.ipopt`.
 
 The SQP (:class:`SQPSolver`, ``solver: proxsuite``):
 
@@ -57,7 +48,6 @@ from vampc.controllers.mpc.problem import (
     SQPSettings,
 )
 from vampc.controllers.mpc.qp import SoftQP
-from vampc.controllers.mpc.substeps import force_substep_upper
 from vampc.errors import ControllerError
 
 if TYPE_CHECKING:
@@ -74,14 +64,19 @@ class SQPSolver:
     Everything is built here, once: the predictor, the constraint stack, the QP buffers and the
     two ProxSuite objects of :class:`~vampc.controllers.mpc.qp.SoftQP`.
 
+    :meth:`solve` and :meth:`evaluate` do not check their stage (the MPC controller builds it
+    correct by construction, and the check would cost every call): check a stage built by hand
+    with :func:`~vampc.controllers.mpc.problem.check_stage` first.
+
     Args:
         context: The controller's models and limits.
-        programme: The programme.
-        settings: SQP settings (default :class:`SQPSettings`).
-        **options: Overrides of ``settings`` fields (e.g. ``mode="rti"``, ``max_iterations=5``).
+        programme: The programme (checked on its construction).
+        settings: SQP settings (default :class:`~vampc.controllers.mpc.problem.SQPSettings`).
+        **options: Overrides of ``settings`` fields (e.g. ``mode="sqp"``, ``max_iterations=5``).
 
     Raises:
-        ControllerError: On an unknown option or invalid settings / programme.
+        ControllerError: On an unknown option, or limits of the context that do not fit.
+        ConfigError: On a bad option value, or a torque margin that leaves no room.
     """
 
     name = "proxsuite"
@@ -104,15 +99,6 @@ class SQPSolver:
         self.mode: Literal["sqp", "rti"] = self.settings.mode
         self.context = context
         self.programme = programme
-        if (
-            not programme.q_x >= 0.0
-            or not programme.q_u >= 0.0
-            or programme.q_x + programme.q_u <= 0
-        ):
-            raise ControllerError(
-                f"MPC weights must be >= 0 and not both zero, got q_x = {programme.q_x}, "
-                f"q_u = {programme.q_u}"
-            )
         self.predictor = Predictor(context.robot, context.features, context.environment, programme)
         p = self.predictor
         self.n, self.m = p.n, p.m
@@ -181,9 +167,8 @@ class SQPSolver:
         return [c.family for c in self.constraints]
 
     def solve(self, stage: MPCStage, initial_guess: FloatArray | None = None) -> MPCSolution:
-        """Solve the programme for one MPC call (see :class:`MPCSolver`)."""
+        """Solve the programme for one MPC call (see :class:`MPCSolver`; stage not checked)."""
         start = time.perf_counter()
-        self._check_stage(stage)
         p = self.predictor
         p.set_stage(stage)
         u = self._initial_plan(initial_guess)
@@ -256,8 +241,11 @@ class SQPSolver:
         )
 
     def evaluate(self, stage: MPCStage, u: FloatArray) -> MPCEvaluation:
-        """Exact nonlinear cost and constraint violations of plan ``u`` (N_c, n)."""
-        self._check_stage(stage)
+        """Exact nonlinear cost and constraint violations of plan ``u`` (N_c, n; stage not checked).
+
+        Raises:
+            ControllerError: If ``u`` has the wrong shape.
+        """
         u = np.asarray(u, dtype=np.float64)
         if u.shape != (self.programme.control_horizon_steps, self.n):
             raise ControllerError(
@@ -290,24 +278,6 @@ class SQPSolver:
         )
 
     # ------------------------------------------------------------------ internals
-
-    def _check_stage(self, stage: MPCStage) -> None:
-        n_p = self.programme.horizon_steps
-        ref = np.asarray(stage.reference_features_px)
-        if ref.shape != (n_p, self.m):
-            raise ControllerError(
-                f"MPC stage: reference_features_px must have shape ({n_p}, {self.m}), "
-                f"got {ref.shape}"
-            )
-        fu = np.asarray(stage.force_upper_N)
-        if fu.shape != (n_p,):
-            raise ControllerError(
-                f"MPC stage: force_upper_N must have shape ({n_p},), got {fu.shape}"
-            )
-        if not (np.all(np.isfinite(ref)) and not np.any(np.isnan(fu))):
-            raise ControllerError("MPC stage: references must be finite")
-        if stage.force_upper_substeps_N is not None:
-            force_substep_upper(stage, self.predictor.substeps)  # shape and NaN check
 
     def _initial_plan(self, initial_guess: FloatArray | None) -> FloatArray:
         if initial_guess is None:

@@ -13,17 +13,20 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from vampc.errors import ControllerError
-
 if TYPE_CHECKING:
     from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
 
-__all__ = ["ForceSubsteps", "force_substep_schedule", "force_substep_upper"]
+__all__ = [
+    "SUBSTEP_MERGE_FRACTION",
+    "ForceSubsteps",
+    "force_substep_schedule",
+    "force_substep_upper",
+]
 
 FloatArray = NDArray[np.float64]
 
-# Sub-step offsets closer than this fraction of dt are one sub-step (or a grid point).
-_SUBSTEP_MERGE_FRACTION = 1e-9
+#: Sub-step offsets closer than this fraction of dt are one sub-step (or a grid point).
+SUBSTEP_MERGE_FRACTION = 1e-9
 
 
 @dataclass(frozen=True, eq=False)
@@ -63,22 +66,11 @@ def force_substep_schedule(programme: MPCProgramme) -> ForceSubsteps:
 
     Returns:
         The sub-steps, sorted by time.
-
-    Raises:
-        ControllerError: If ``force_substeps`` is not an integer >= 1 or a first-interval time is
-            not inside ``(0, dt)``.
     """
     s = programme.force_substeps
-    if isinstance(s, bool) or not isinstance(s, int | np.integer) or s < 1:
-        raise ControllerError(f"MPC force_substeps must be an integer >= 1, got {s!r}")
     dt = float(programme.prediction_dt_s)
-    tol = _SUBSTEP_MERGE_FRACTION * dt
+    tol = SUBSTEP_MERGE_FRACTION * dt
     extra = [float(x) for x in programme.force_first_interval_times_s]
-    for x in extra:
-        if not tol < x < dt - tol:
-            raise ControllerError(
-                f"MPC force_first_interval_times_s must lie inside (0, dt = {dt}) s, got {x!r}"
-            )
     intervals: list[int] = []
     offsets: list[float] = []
     if programme.force_limit:
@@ -102,24 +94,15 @@ def force_substep_schedule(programme: MPCProgramme) -> ForceSubsteps:
 def force_substep_upper(stage: MPCStage, substeps: ForceSubsteps) -> FloatArray:
     """The force bounds at the sub-steps: the stage's, or those of the intervals' end points.
 
+    The stage is not checked (:func:`~vampc.controllers.mpc.problem.check_stage` does).
+
     Args:
         stage: The data of the call.
         substeps: The programme's sub-steps.
 
     Returns:
         F* + delta_f per sub-step, N, shape (n_sub,).
-
-    Raises:
-        ControllerError: If ``stage.force_upper_substeps_N`` has the wrong shape or is NaN.
     """
     if stage.force_upper_substeps_N is None:
         return np.asarray(stage.force_upper_N, dtype=np.float64)[substeps.interval]
-    upper = np.asarray(stage.force_upper_substeps_N, dtype=np.float64)
-    if upper.shape != (substeps.count,):
-        raise ControllerError(
-            f"MPC stage: force_upper_substeps_N must have shape ({substeps.count},), "
-            f"got {upper.shape}"
-        )
-    if np.any(np.isnan(upper)):
-        raise ControllerError("MPC stage: force_upper_substeps_N must not be NaN")
-    return upper
+    return np.asarray(stage.force_upper_substeps_N, dtype=np.float64)

@@ -1,0 +1,163 @@
+"""Parameter classes checked once, on construction: constrained numbers and ``params_dataclass``.
+
+The scenario schema (:mod:`vampc.scenario.schema`) and the controllers' parameter classes
+(``IBVSParams``, ``PVFCParams``, ``AdmittanceParams``, ``SQPSettings``, ``MPCProgramme``,
+``MPCControllerParams``) are frozen pydantic dataclasses built from the same constrained types, so
+that a value is checked in one place whether it comes from YAML or from Python, and nested
+parameter objects accept a mapping (``admittance: {kp: 5e-4}``) as well as an instance.
+
+:func:`params_dataclass` makes such a class whose construction raises
+:class:`~vampc.errors.ConfigError` with the dotted key of the bad value
+(``admittance.kp``) instead of pydantic's ``ValidationError``; :func:`config_error` does that
+conversion for any pydantic error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import types
+import typing
+from typing import Annotated, Any, TypeVar, dataclass_transform
+
+from pydantic import AfterValidator, ConfigDict, Field, ValidationError
+from pydantic.dataclasses import dataclass as pydantic_dataclass
+
+from vampc.errors import ConfigError
+
+__all__ = [
+    "Bool",
+    "Int",
+    "NonNegativeNum",
+    "Num",
+    "PositiveInt",
+    "PositiveNum",
+    "config_error",
+    "params_dataclass",
+]
+
+
+def _check_not_nan(value: float) -> float:
+    if math.isnan(value):
+        raise ValueError("must be a number, got NaN")
+    return value
+
+
+#: A number: int or float (+-inf allowed, NaN refused), never a bool or a string (YAML's
+#: ``on``/``yes`` are refused).
+Num = Annotated[float, Field(strict=True), AfterValidator(_check_not_nan)]
+#: An integer, never a bool.
+Int = Annotated[int, Field(strict=True)]
+#: An integer >= 1 (horizons, iteration caps, sub-step counts).
+PositiveInt = Annotated[int, Field(strict=True, ge=1)]
+#: ``true`` or ``false``, never a number or a string.
+Bool = Annotated[bool, Field(strict=True)]
+
+
+def _check_positive(value: float) -> float:
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"must be a finite number > 0, got {value}")
+    return value
+
+
+def _check_non_negative(value: float) -> float:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"must be >= 0 (and finite), got {value}")
+    return value
+
+
+#: A finite number > 0 (rates, durations, gains that must not vanish).
+PositiveNum = Annotated[float, Field(strict=True), AfterValidator(_check_positive)]
+#: A finite number >= 0 (noise levels, weights, tolerances).
+NonNegativeNum = Annotated[float, Field(strict=True), AfterValidator(_check_non_negative)]
+
+_CONFIG = ConfigDict(extra="forbid")
+_TYPE_TAGS = frozenset({"float", "int", "str", "bool", "none", "list", "dict", "tuple"})
+
+T = TypeVar("T")
+
+
+@dataclass_transform(frozen_default=True, field_specifiers=(Field,))
+def params_dataclass(cls: type[T]) -> type[T]:
+    """Make ``cls`` a frozen pydantic dataclass that refuses unknown keys and bad values.
+
+    Field types carry their checks (:data:`PositiveNum`, :data:`PositiveInt`, ``Literal``, ...);
+    checks between fields are pydantic ``field_validator`` s on the later field (so the error
+    names it). A field whose type is another parameter class accepts an instance or a mapping.
+
+    Raises (on construction):
+        ConfigError: With the dotted key of the first bad value (``admittance.kp``) and what is
+            expected; for an unknown key, the keys that are known.
+    """
+    pcls = pydantic_dataclass(frozen=True, config=_CONFIG)(cls)
+    init = pcls.__init__
+
+    @functools.wraps(init)
+    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
+        try:
+            init(self, *args, **kwargs)
+        except ValidationError as e:
+            raise config_error(e, pcls) from e
+
+    pcls.__init__ = __init__  # type: ignore[method-assign]
+    return typing.cast("type[T]", pcls)
+
+
+def config_error(error: ValidationError, cls: Any) -> ConfigError:
+    """The :class:`~vampc.errors.ConfigError` of a pydantic error raised while building ``cls``.
+
+    Args:
+        error: The validation error.
+        cls: The (dataclass) type being built; used to list the known keys.
+
+    Returns:
+        The error, with ``key`` the dotted path below ``cls`` of the deepest bad value.
+    """
+    item = max(error.errors(), key=lambda e: len(_clean_loc(tuple(e.get("loc", ())))))
+    loc = _clean_loc(tuple(item.get("loc", ())))
+    key = ".".join(str(p) for p in loc) or None
+    kind = item.get("type", "")
+    value = item.get("input")
+    if kind in ("unexpected_keyword_argument", "extra_forbidden"):
+        parent = _dataclass_at(cls, loc[:-1])
+        known = ", ".join(f.name for f in dataclasses.fields(parent)) if parent else "see docs"
+        return ConfigError(
+            f"unknown parameter '{loc[-1]}'; expected one of: {known}", key=key, value=value
+        )
+    msg = str(item.get("msg", error)).removeprefix("Value error, ")
+    if "input" in item and kind not in ("value_error", "assertion_error"):
+        msg = f"{msg} (got {value!r})"
+    return ConfigError(msg, key=key, value=value)
+
+
+def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
+    """Drop pydantic's union-member tags (``float``, ``function-after[...]``) from a location."""
+    return tuple(
+        p
+        for p in loc
+        if isinstance(p, int) or not (p in _TYPE_TAGS or "[" in str(p) or "-" in str(p))
+    )
+
+
+def _dataclass_at(cls: Any, loc: tuple[Any, ...]) -> Any:
+    """The dataclass type reached by following ``loc`` from ``cls`` (None if not a dataclass)."""
+    current = cls
+    for part in loc:
+        if isinstance(part, int) or not dataclasses.is_dataclass(current):
+            continue
+        if part not in {f.name for f in dataclasses.fields(current)}:
+            return None
+        current = _dataclass_in(typing.get_type_hints(current)[part])
+    return current if dataclasses.is_dataclass(current) else None
+
+
+def _dataclass_in(tp: Any) -> Any:
+    """The dataclass inside ``X | None``, ``list[X]`` or ``Annotated[X, ...]`` (else ``tp``)."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType, list, Annotated):
+        for arg in typing.get_args(tp):
+            inner = _dataclass_in(arg)
+            if dataclasses.is_dataclass(inner):
+                return inner
+    return tp
