@@ -54,7 +54,19 @@ force_command:                             # 10 N along x from 2 s to 4 s
 controller:
   name: proposed                           # Controller 1; `vampc run -c classical|pvfc|ibvs`
   params:                                  # per controller; every parameter has a default
-    proposed: {force_tolerance_N: 0.5}     # delta_f of Eq. 28 (the paper gives no value)
+    proposed:                              # Controller 1; docs/mpc.md lists every key
+      horizon_steps: 6                     # N_p; the programme's keys sit at this level
+      control_horizon_steps: 5             # N_c
+      prediction_dt_s: 0.1                 # dt of Eq. 23
+      force_tolerance_N: 0.5               # delta_f of Eq. 28 (the paper gives no value)
+      rate_Hz: 50.0                        # MPC rate, with the camera
+      admittance:                          # Eq. 16-19; `admittance: null` switches it off
+        kp: 5.0e-4                         # K_p of Eq. 19
+        ki_per_s: 6.0e-4                   # K_i
+        kd_s: 2.0e-5                       # K_d
+        stiffness_N_per_m: 0.0             # K_S: the pure-damper reading (docs/theory.md)
+        damping_Ns_per_m: 0.57             # K_D
+      sqp: {mode: rti}                     # ProxSuite SQP: one QP per MPC call (or `sqp`)
 
 simulation:
   duration_s: 5.0

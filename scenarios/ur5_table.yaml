@@ -46,7 +46,10 @@ force_command:
 controller:
   name: proposed                           # Controller 1; `vampc run -c classical|pvfc|ibvs`
   params:                                  # per controller; every parameter has a default
-    proposed: {force_tolerance_N: 0.5}     # delta_f of Eq. 28 (the paper gives no value)
+    proposed:                              # Controller 1; docs/mpc.md lists every key
+      force_tolerance_N: 0.5               # delta_f of Eq. 28 (the paper gives no value)
+      admittance: {stiffness_N_per_m: 0.0} # Eq. 16-19, pure-damper K_S; `null`: no admittance
+      sqp: {mode: rti}                     # ProxSuite SQP: one QP per MPC call (or `sqp`)
 
 simulation:
   duration_s: 5.0

@@ -113,6 +113,16 @@ def test_each_parameter_has_one_default() -> None:
     assert not top & {"torque_limits", "force_limit", "force_first_interval_times_s"}
 
 
+def test_docs_list_every_parameter() -> None:
+    """docs/mpc.md, "Parameters", names every key of the four classes."""
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "mpc.md").read_text(encoding="utf-8")
+    section = docs.split("## Parameters", 1)[1].split("\n## ", 1)[0]
+    for cls in (MPCProgrammeParams, MPCControllerParams, AdmittanceParams, SQPSettings):
+        assert f"`{cls.__name__}`" in section
+        for f in fields(cls):
+            assert f"`{f.name}`" in section, (cls.__name__, f.name)
+
+
 @pytest.mark.parametrize(
     ("values", "key", "match"),
     [
@@ -166,11 +176,40 @@ def test_an_old_flat_key_names_its_new_place(old: str, new: str) -> None:
     assert leaf in {f.name for f in fields(nested)}
 
 
+def _one_error_line(capsys: pytest.CaptureFixture[str], args: list[str]) -> str:
+    from vampc.cli.main import main
+
+    assert main(args) == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert out == "" and len(lines) == 1, err
+    return lines[0]
+
+
+def test_values_that_reach_the_mpc_name_their_key(
+    write_scenario, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Not ``controller.name``: the key whose value does not fit (issue 7)."""
+    cases = [
+        (
+            {"controller.params": {"proposed": {"torque_margin_Nm": 25.0}}},
+            "key 'controller.params.proposed.torque_margin_Nm': 25.0 N m leaves no room",
+        ),
+        (
+            {"robot.acceleration_limit_rad_s2": float("nan")},
+            "key 'robot.acceleration_limit_rad_s2': must be a number, got NaN",
+        ),
+    ]
+    for overrides, expected in cases:
+        path = write_scenario(overrides, name="bad.yaml")
+        args = ["run", str(path), "--out", str(tmp_path / "out"), "--no-plots", "--quiet"]
+        line = _one_error_line(capsys, [*args, "--duration", "0.05"])
+        assert line.startswith(f"vampc: error: {path}: ") and expected in line, line
+
+
 def test_old_keys_in_a_scenario_exit_2_with_one_line(
     write_scenario, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from vampc.cli.main import main
-
     cases = {
         "admittance_kp": (
             1e-3,
@@ -183,11 +222,8 @@ def test_old_keys_in_a_scenario_exit_2_with_one_line(
     for key, (value, expected) in cases.items():
         path = write_scenario({"controller.params": {"proposed": {key: value}}}, name="old.yaml")
         args = ["run", str(path), "--out", str(tmp_path / "out"), "--no-plots", "--quiet"]
-        assert main([*args, "--duration", "0.05"]) == 2
-        out, err = capsys.readouterr()
-        lines = err.strip().splitlines()
-        assert out == "" and len(lines) == 1, err
-        assert lines[0].startswith(f"vampc: error: {path}: ") and expected in lines[0], lines[0]
+        line = _one_error_line(capsys, [*args, "--duration", "0.05"])
+        assert line.startswith(f"vampc: error: {path}: ") and expected in line, line
 
 
 def test_a_torque_margin_beyond_the_limits_names_its_key(context: ControllerContext) -> None:

@@ -331,7 +331,8 @@ class ControllerSelection:
 
     Attributes:
         name: Controller run by ``vampc run`` unless ``--controller`` says otherwise.
-        params: Parameters per controller name (see each controller's ``Params``).
+        params: Parameters per controller name (see each controller's ``Params``; those of
+            ``proposed``/``classical`` nest ``admittance`` and ``sqp``, docs/mpc.md).
     """
 
     name: str = "ibvs"

@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Literal, get_args
 
 import numpy as np
@@ -77,16 +77,6 @@ _SLACK_EVENT_TOL = 1e-6
 # Tolerance on "the MPC is due", s.
 _DUE_EPS_S = 1e-9
 
-_ADMITTANCE_KEYS = (
-    "kp",
-    "ki_per_s",
-    "kd_s",
-    "stiffness_N_per_m",
-    "damping_Ns_per_m",
-    "mass_kg",
-    "integral_limit_Ns",
-)
-
 
 @params_dataclass
 class MPCControllerParams(MPCProgrammeParams):
@@ -127,7 +117,7 @@ class MPCControllerParams(MPCProgrammeParams):
         "mode": "sqp.mode",
         "sqp_max_iterations": "sqp.max_iterations",
         "sqp_tolerance_rad_s2": "sqp.step_tolerance_rad_s2",
-        **{f"admittance_{name}": f"admittance.{name}" for name in _ADMITTANCE_KEYS},
+        **{f"admittance_{f.name}": f"admittance.{f.name}" for f in fields(AdmittanceParams)},
     }
 
     rate_Hz: PositiveNum = 50.0

@@ -11,9 +11,9 @@ so that, with ``u_i = u_{min(i, N_c - 1)}`` (Section 4.1) and ``U = (u_0, ..., u
     dq_i = dq0 + S_dq,i U,               S_dq,i = sum_{j<i} dt E_j
 
 with ``E_j`` the (n, N_c n) selection of ``u_j`` from ``U``. ``S_q``, ``S_dq`` and ``E`` are
-constant: :class:`Predictor` builds them once. The nonlinear terms are evaluated per SQP
-iteration at the predicted states by :meth:`Predictor.linearise`, which fills a preallocated
-:class:`Linearisation`:
+constant: :class:`Predictor` builds them once; :func:`predict_states` evaluates the two rows.
+The nonlinear terms are evaluated per SQP iteration at the predicted states by
+:meth:`Predictor.linearise`, which fills a preallocated :class:`Linearisation`:
 
 - features ``s_i = s0 + sigma(q_i) - sigma(q0)`` (docs/mpc.md) and ``ds_i/dU = J_s(q_i) S_q,i``;
 - the penetration ``phi_i = phi0 + d . (p(q_i) - p(q0))`` along the force direction ``d``, the

@@ -21,8 +21,9 @@ The SQP (:class:`SQPSolver`, ``solver: proxsuite``):
   the QP step itself is below the tolerance, the full step is taken without a new evaluation and
   the reported prediction is the one linearised at the last guess (q, dq exact; s, F, tau with
   an error of the order of the squared step).
-- Real-time iteration (``mode="rti"``): exactly one QP per call, full step, the linearised
-  prediction as above.
+- Real-time iteration (``mode="rti"``, the default of
+  :class:`~vampc.controllers.mpc.problem.SQPSettings`): exactly one QP per call, full step, the
+  linearised prediction as above.
 
 A fixed point of the SQP is a KKT point of the programme whatever the (positive definite) Hessian
 approximation, so the SQP converges to the same optimum as the IPOPT reference (checked in
