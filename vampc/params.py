@@ -19,6 +19,7 @@ import functools
 import math
 import types
 import typing
+from pathlib import Path
 from typing import Annotated, Any, TypeVar, dataclass_transform
 
 from pydantic import AfterValidator, ConfigDict, Field, ValidationError
@@ -34,6 +35,7 @@ __all__ = [
     "PositiveInt",
     "PositiveNum",
     "config_error",
+    "nested_dataclass",
     "params_dataclass",
 ]
 
@@ -104,12 +106,20 @@ def params_dataclass(cls: type[T]) -> type[T]:
     return typing.cast("type[T]", pcls)
 
 
-def config_error(error: ValidationError, cls: Any) -> ConfigError:
+def config_error(
+    error: ValidationError, cls: Any, *, file: str | Path | None = None, noun: str = "parameter"
+) -> ConfigError:
     """The :class:`~vampc.errors.ConfigError` of a pydantic error raised while building ``cls``.
+
+    The one translation of pydantic's errors into vampc's one-line messages, for the scenario
+    schema and the parameter classes alike.
 
     Args:
         error: The validation error.
         cls: The (dataclass) type being built; used to list the known keys.
+        file: The file the values came from (scenario YAML), for the message.
+        noun: What an unknown name is called in the message (``"key"`` in a scenario file,
+            ``"parameter"`` for a parameter class).
 
     Returns:
         The error, with ``key`` the dotted path below ``cls`` of the deepest bad value.
@@ -123,12 +133,25 @@ def config_error(error: ValidationError, cls: Any) -> ConfigError:
         parent = _dataclass_at(cls, loc[:-1])
         known = ", ".join(f.name for f in dataclasses.fields(parent)) if parent else "see docs"
         return ConfigError(
-            f"unknown parameter '{loc[-1]}'; expected one of: {known}", key=key, value=value
+            f"unknown {noun} '{loc[-1]}'; expected one of: {known}",
+            file=file,
+            key=key,
+            value=value,
         )
+    if kind in ("missing_argument", "missing"):
+        if loc and isinstance(loc[-1], int):
+            return ConfigError(
+                f"too few values: got {loc[-1]}, expected more (see docs/scenarios.md)",
+                file=file,
+                key=".".join(str(p) for p in loc[:-1]),
+            )
+        return ConfigError("required key is missing", file=file, key=key)
+    if kind == "too_long":
+        return ConfigError(str(item.get("msg", "too many values")), file=file, key=key)
     msg = str(item.get("msg", error)).removeprefix("Value error, ")
     if "input" in item and kind not in ("value_error", "assertion_error"):
         msg = f"{msg} (got {value!r})"
-    return ConfigError(msg, key=key, value=value)
+    return ConfigError(msg, file=file, key=key, value=value)
 
 
 def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
@@ -148,16 +171,16 @@ def _dataclass_at(cls: Any, loc: tuple[Any, ...]) -> Any:
             continue
         if part not in {f.name for f in dataclasses.fields(current)}:
             return None
-        current = _dataclass_in(typing.get_type_hints(current)[part])
+        current = nested_dataclass(typing.get_type_hints(current)[part])
     return current if dataclasses.is_dataclass(current) else None
 
 
-def _dataclass_in(tp: Any) -> Any:
+def nested_dataclass(tp: Any) -> Any:
     """The dataclass inside ``X | None``, ``list[X]`` or ``Annotated[X, ...]`` (else ``tp``)."""
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType, list, Annotated):
         for arg in typing.get_args(tp):
-            inner = _dataclass_in(arg)
+            inner = nested_dataclass(arg)
             if dataclasses.is_dataclass(inner):
                 return inner
     return tp

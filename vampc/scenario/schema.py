@@ -26,7 +26,7 @@ from pydantic.dataclasses import dataclass
 from pydantic.fields import FieldInfo
 
 from vampc.errors import ConfigError
-from vampc.params import Int, NonNegativeNum, Num, PositiveNum
+from vampc.params import Int, NonNegativeNum, Num, PositiveNum, config_error, nested_dataclass
 
 __all__ = [
     "CameraConfig",
@@ -403,45 +403,6 @@ class ScenarioConfig:
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
 
 
-def _dataclass_for(cls: Any, loc: tuple[Any, ...]) -> Any:
-    """The dataclass type reached by following ``loc`` from ``cls`` (None if not a dataclass)."""
-    current = cls
-    for part in loc:
-        if isinstance(part, int) or not dataclasses.is_dataclass(current):
-            continue
-        fields = {f.name: f for f in dataclasses.fields(current)}
-        if part not in fields:
-            return None
-        hints = typing.get_type_hints(current)
-        current = _unwrap(hints[part])
-    return current if dataclasses.is_dataclass(current) else None
-
-
-def _unwrap(tp: Any) -> Any:
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        for arg in typing.get_args(tp):
-            inner = _unwrap(arg)
-            if dataclasses.is_dataclass(inner):
-                return inner
-        return tp
-    if origin is list:
-        return _unwrap(typing.get_args(tp)[0])
-    return tp
-
-
-_TYPE_TAGS = frozenset({"float", "int", "str", "bool", "none", "list", "dict", "tuple"})
-
-
-def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
-    """Drop pydantic's union-member tags (``float``, ``list[float]``) from an error location."""
-    return tuple(
-        p
-        for p in loc
-        if isinstance(p, int) or not (p in _TYPE_TAGS or "[" in str(p) or "-" in str(p))
-    )
-
-
 def parse_scenario_dict(data: Any, *, file: str | Path | None = None) -> ScenarioConfig:
     """Validate a parsed YAML mapping into a :class:`ScenarioConfig`.
 
@@ -459,34 +420,7 @@ def parse_scenario_dict(data: Any, *, file: str | Path | None = None) -> Scenari
     try:
         return ScenarioConfig(**data)
     except ValidationError as e:
-        errors = e.errors()
-        err = max(errors, key=lambda item: len(_clean_loc(tuple(item.get("loc", ())))))
-        loc = _clean_loc(tuple(err.get("loc", ())))
-        key = ".".join(str(p) for p in loc) or None
-        kind = err.get("type", "")
-        if kind in ("unexpected_keyword_argument", "extra_forbidden"):
-            parent = _dataclass_for(ScenarioConfig, loc[:-1])
-            known = ", ".join(f.name for f in dataclasses.fields(parent)) if parent else "see docs"
-            raise ConfigError(
-                f"unknown key '{loc[-1]}'; expected one of: {known}", file=file, key=key
-            ) from e
-        if kind in ("missing_argument", "missing"):
-            if loc and isinstance(loc[-1], int):
-                raise ConfigError(
-                    f"too few values: got {loc[-1]}, expected more (see docs/scenarios.md)",
-                    file=file,
-                    key=".".join(str(p) for p in loc[:-1]),
-                ) from e
-            raise ConfigError("required key is missing", file=file, key=key) from e
-        if kind == "too_long":
-            raise ConfigError(err.get("msg", "too many values"), file=file, key=key) from e
-        msg = err.get("msg", str(e))
-        if "input" in err and kind not in ("value_error", "assertion_error"):
-            msg = f"{msg} (got {err['input']!r})"
-        msg = msg.removeprefix("Value error, ")
-        raise ConfigError(msg, file=file, key=key) from e
-    except TypeError as e:  # pragma: no cover - pydantic reports unknown keys itself
-        raise ConfigError(str(e), file=file) from e
+        raise config_error(e, ScenarioConfig, file=file, noun="key") from e
 
 
 def _type_name(tp: Any) -> str:
@@ -552,7 +486,7 @@ def schema_markdown() -> str:
                 default = "required"
             type_cell = _type_name(tp).replace("|", "\\|")
             lines.append(f"| `{f.name}` | `{type_cell}` | {default} | {attrs.get(f.name, '')} |")
-            inner = _unwrap(tp)
+            inner = nested_dataclass(tp)
             if dataclasses.is_dataclass(inner):
                 children.append((inner, f"{prefix}.{f.name}" if prefix else f.name))
         lines.append("")
