@@ -12,8 +12,9 @@ from typing import Any
 import numpy as np
 
 from vampc.controllers.base import ControllerContext
-from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.camera import CameraIntrinsics, PinholeCamera
 from vampc.model.contact import ContactPlane, Environment
+from vampc.model.features import PointFeatures
 from vampc.model.references import DesiredPath, ForceCommand, PathPhase
 from vampc.model.robot import RobotModel
 

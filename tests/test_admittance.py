@@ -19,7 +19,7 @@ from vampc.controllers.admittance import (
 )
 from vampc.controllers.base import ControllerContext, Observation
 from vampc.errors import ConfigError, ControllerError
-from vampc.model.camera import PointFeatures
+from vampc.model.features import PointFeatures
 from vampc.model.references import DesiredPath, PathPhase
 from vampc.model.robot import RobotModel
 

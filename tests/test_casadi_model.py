@@ -10,7 +10,8 @@ import pytest
 
 from vampc.controllers.mpc.casadi_model import CasadiPointFeatures, CasadiRobotModel
 from vampc.errors import CameraError, RobotModelError
-from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.camera import CameraIntrinsics, PinholeCamera
+from vampc.model.features import PointFeatures
 from vampc.model.robot import RobotModel
 
 TOL = 1e-9

@@ -1,4 +1,4 @@
-"""Tests of vampc.model.contact: unilateral spring-damper planes (Eq. 10, K_M = 0), force sensor."""
+"""Tests of vampc.model.contact: unilateral spring-damper planes (Eq. 10, K_M = 0)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vampc.errors import ContactError
-from vampc.model.contact import ContactPlane, Environment, ForceSensor
+from vampc.model.contact import ContactPlane, Environment
 
 K_S = 10000.0  # N/m, Section 5.1
 K_D = 0.57  # Ns/m, Section 5.1
@@ -194,113 +194,3 @@ def test_environment_validation(wall: ContactPlane) -> None:
         Environment(3.0)  # type: ignore[arg-type]
     with pytest.raises(ContactError, match=r"p_world must have shape \(3,\)"):
         Environment((wall,)).force_on_environment([1.0, 2.0], [0.0, 0.0, 0.0])
-
-
-# --------------------------------------------------------------------------------------------------
-# ForceSensor
-# --------------------------------------------------------------------------------------------------
-
-
-def test_sensor_ideal_returns_true_force() -> None:
-    sensor = ForceSensor()
-    f = np.array([1.0, -2.0, 3.0])
-    m = sensor.sample(0.0, f)
-    np.testing.assert_array_equal(m, f)
-    assert sensor.last_sample_time_s == 0.0
-    with pytest.raises(ValueError):
-        m[0] = 0.0  # read-only
-
-
-def test_sensor_holds_between_samples() -> None:
-    sensor = ForceSensor(rate_Hz=100.0)
-    m0 = sensor.sample(0.0, [1.0, 0.0, 0.0])
-    # Between samples the force is not read; the last measurement is held.
-    m1 = sensor.sample(0.004, [2.0, 0.0, 0.0])
-    m2 = sensor.sample(0.0099, [3.0, 0.0, 0.0])
-    assert m1 is m0 and m2 is m0
-    np.testing.assert_array_equal(m2, [1.0, 0.0, 0.0])
-    m3 = sensor.sample(0.01, [4.0, 0.0, 0.0])
-    np.testing.assert_array_equal(m3, [4.0, 0.0, 0.0])
-    assert sensor.last_sample_time_s == pytest.approx(0.01)
-    # A time jump over several periods takes one sample, aligned to the grid.
-    m4 = sensor.sample(0.0537, [5.0, 0.0, 0.0])
-    np.testing.assert_array_equal(m4, [5.0, 0.0, 0.0])
-    assert sensor.last_sample_time_s == pytest.approx(0.05)
-    np.testing.assert_array_equal(sensor.sample(0.0599, [6.0, 0.0, 0.0]), m4)
-    np.testing.assert_array_equal(sensor.sample(0.06, [6.0, 0.0, 0.0]), [6.0, 0.0, 0.0])
-
-
-def test_sensor_sample_grid_robust_to_rounding() -> None:
-    """Accumulated 1 ms steps (0.1 + 0.1 + ... drifts) sample exactly every step at 1 kHz."""
-    sensor = ForceSensor(rate_Hz=1000.0)
-    t = 0.0
-    for k in range(3000):
-        m = sensor.sample(t, [float(k), 0.0, 0.0])
-        assert m[0] == float(k)
-        t += 0.001
-    # A 250 Hz sensor read by a 1 kHz loop samples every 4th step.
-    slow = ForceSensor(rate_Hz=250.0)
-    values = [slow.sample(k * 0.001, [float(k), 0.0, 0.0])[0] for k in range(12)]
-    assert values == [0, 0, 0, 0, 4, 4, 4, 4, 8, 8, 8, 8]
-
-
-def test_sensor_bias() -> None:
-    sensor = ForceSensor(bias_N=(0.5, -0.25, 1.0))
-    np.testing.assert_allclose(sensor.sample(0.0, [10.0, 0.0, 0.0]), [10.5, -0.25, 1.0])
-    np.testing.assert_array_equal(sensor.bias_N, [0.5, -0.25, 1.0])
-
-
-def _run(sensor: ForceSensor, n: int = 200) -> np.ndarray:
-    f = np.array([10.0, 0.0, 0.0])
-    return np.array([sensor.sample(k * 1e-3, f) for k in range(n)])
-
-
-def test_sensor_noise_reproducible_and_reset() -> None:
-    a = _run(ForceSensor(noise_std_N=0.2, seed=7))
-    b = _run(ForceSensor(noise_std_N=0.2, seed=7))
-    c = _run(ForceSensor(noise_std_N=0.2, seed=8))
-    np.testing.assert_array_equal(a, b)
-    assert not np.allclose(a, c)
-    # Noise statistics: zero mean around the true force, the requested standard deviation.
-    noise = a - np.array([10.0, 0.0, 0.0])
-    assert abs(noise.mean()) < 0.05
-    assert noise.std() == pytest.approx(0.2, rel=0.2)
-    # reset() restores the generator and the sample clock: the same run again.
-    sensor = ForceSensor(noise_std_N=0.2, seed=7)
-    first = _run(sensor)
-    sensor.reset()
-    assert sensor.last_sample_time_s is None
-    np.testing.assert_array_equal(_run(sensor), first)
-    np.testing.assert_array_equal(first, a)
-
-
-def test_sensor_noise_with_bias_and_properties() -> None:
-    sensor = ForceSensor(rate_Hz=500.0, noise_std_N=0.1, bias_N=(1.0, 2.0, 3.0), seed=3)
-    assert sensor.rate_Hz == 500.0
-    assert sensor.noise_std_N == 0.1
-    assert sensor.seed == 3
-    samples = _run(sensor, 2000)
-    np.testing.assert_allclose(samples.mean(axis=0), [11.0, 2.0, 3.0], atol=0.02)
-
-
-@pytest.mark.parametrize(
-    ("kwargs", "match"),
-    [
-        ({"rate_Hz": 0.0}, "rate_Hz must be finite and > 0"),
-        ({"rate_Hz": -100.0}, "rate_Hz must be finite and > 0"),
-        ({"rate_Hz": math.inf}, "rate_Hz must be finite and > 0"),
-        ({"rate_Hz": "fast"}, "rate_Hz must be a number"),
-        ({"noise_std_N": -0.1}, "noise_std_N must be finite and >= 0"),
-        ({"noise_std_N": math.nan}, "noise_std_N must be finite and >= 0"),
-        ({"bias_N": (0.0, 0.0)}, r"bias_N must have shape \(3,\)"),
-        ({"bias_N": (0.0, math.inf, 0.0)}, "bias_N must be finite"),
-    ],
-)
-def test_sensor_validation(kwargs, match) -> None:
-    with pytest.raises(ContactError, match=match):
-        ForceSensor(**kwargs)
-
-
-def test_sensor_bad_force_shape() -> None:
-    with pytest.raises(ContactError, match=r"force_world must have shape \(3,\)"):
-        ForceSensor().sample(0.0, [1.0, 2.0])

@@ -14,7 +14,7 @@ from vampc.controllers.ibvs import (
     limit_scaling,
 )
 from vampc.errors import ConfigError
-from vampc.model.camera import PointFeatures
+from vampc.model.features import PointFeatures
 from vampc.scenario.load import Scenario
 from vampc.sim.loop import Log, build_controller, simulate
 

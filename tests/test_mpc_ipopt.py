@@ -26,8 +26,9 @@ from vampc.controllers.mpc.problem import (
 )
 from vampc.controllers.mpc.sqp import SQPSolver
 from vampc.errors import SolverError
-from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.camera import CameraIntrinsics, PinholeCamera
 from vampc.model.contact import ContactPlane, Environment
+from vampc.model.features import PointFeatures
 from vampc.model.references import DesiredPath, PathPhase
 from vampc.model.robot import RobotModel
 

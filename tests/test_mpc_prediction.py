@@ -8,7 +8,6 @@ from paper_case import DIRECTION, Q_START, paper_features, paper_wall
 from ur5_case import ur5_eye_to_hand_features
 
 from vampc.controllers.mpc.prediction import (
-    BatchedFeatures,
     PredictionMatrices,
     Predictor,
     find_contact_plane,
@@ -16,8 +15,9 @@ from vampc.controllers.mpc.prediction import (
 from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
 from vampc.controllers.mpc.substeps import force_substep_schedule, force_substep_upper
 from vampc.errors import ControllerError
-from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.camera import CameraIntrinsics, PinholeCamera
 from vampc.model.contact import Environment
+from vampc.model.features import PointFeatures
 from vampc.model.robot import RobotModel
 
 Q_P1 = np.array([0.7293, -1.0687])  # tip at P1 = (1.5, 0.4) m, on the wall (NOTES.md)
@@ -243,7 +243,8 @@ def test_no_plane_along_the_force_direction_means_no_force_model(two_link: Robot
 
 
 @pytest.mark.parametrize("case", ["ur5_eye_to_hand", "ur5_eye_in_hand"])
-def test_batched_features_equal_point_features(ur5: RobotModel, case: str) -> None:
+def test_predicted_features_equal_point_features(ur5: RobotModel, case: str) -> None:
+    """The predictor's batched call of the feature model = PointFeatures state by state."""
     rng = np.random.default_rng(3)
     if case == "ur5_eye_to_hand":
         feats = ur5_eye_to_hand_features(ur5)
@@ -266,20 +267,9 @@ def test_batched_features_equal_point_features(ur5: RobotModel, case: str) -> No
     )
     u = rng.uniform(-0.5, 0.5, p.n_u)
     lin = p.linearise(u, p.allocate())
-    batched = BatchedFeatures(feats)
-    frames = [(*ur5.frame_placement(q, "tool0"), ur5.frame_jacobian(q, "tool0")) for q in lin.q]
-    rot = np.array([f[0] for f in frames])
-    pos = np.array([f[1] for f in frames])
-    jac = np.array([f[2] for f in frames])
-    if case == "ur5_eye_to_hand":
-        s_b, js_b = batched.evaluate(rot, pos, jac)
-    else:
-        s_b, js_b = batched.evaluate(None, None, None, rot, pos, jac)
     for i in range(4):
         s, js = feats.features_and_jacobian(lin.q[i])
         np.testing.assert_allclose(lin.s[i], s, atol=1e-8)
-        np.testing.assert_allclose(s_b[i], s, atol=1e-8)
-        np.testing.assert_allclose(js_b[i], js, atol=1e-7)
         np.testing.assert_allclose(lin.ds_du[i], js @ p.matrices.q_from_u[i], atol=1e-7)
 
 

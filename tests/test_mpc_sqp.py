@@ -14,8 +14,8 @@ from vampc.controllers.mpc.problem import MPCProgramme, MPCSolver, MPCStage, SQP
 from vampc.controllers.mpc.qp import ProxQPSolver, QPProblem, SoftQP
 from vampc.controllers.mpc.sqp import SQPSolver
 from vampc.errors import ControllerError, SolverError
-from vampc.model.camera import PointFeatures
 from vampc.model.contact import ContactPlane, Environment
+from vampc.model.features import PointFeatures
 from vampc.model.robot import RobotModel
 
 

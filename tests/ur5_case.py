@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
+from vampc.model.camera import CameraIntrinsics, PinholeCamera
+from vampc.model.features import PointFeatures
 from vampc.model.robot import RobotModel
 
 

@@ -35,13 +35,15 @@ if TYPE_CHECKING:
         make_controller,
         register_controller,
     )
-    from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
-    from vampc.model.contact import ContactPlane, Environment, ForceSensor
+    from vampc.model.camera import CameraIntrinsics, PinholeCamera
+    from vampc.model.contact import ContactPlane, Environment
+    from vampc.model.features import PointFeatures
     from vampc.model.references import DesiredPath, ForceCommand, PathPhase
     from vampc.model.robot import JointLimits, RobotModel
     from vampc.scenario.load import Scenario, load_scenario
     from vampc.sim.log import Log
     from vampc.sim.loop import build_controller, simulate
+    from vampc.sim.sensors import ForceSensor
 
 __version__ = "0.1.0"
 
@@ -49,10 +51,10 @@ __version__ = "0.1.0"
 _LAZY: dict[str, str] = {
     "CameraIntrinsics": "vampc.model.camera",
     "PinholeCamera": "vampc.model.camera",
-    "PointFeatures": "vampc.model.camera",
+    "PointFeatures": "vampc.model.features",
     "ContactPlane": "vampc.model.contact",
     "Environment": "vampc.model.contact",
-    "ForceSensor": "vampc.model.contact",
+    "ForceSensor": "vampc.sim.sensors",
     "ControlOutput": "vampc.controllers.base",
     "Controller": "vampc.controllers.base",
     "ControllerContext": "vampc.controllers.base",

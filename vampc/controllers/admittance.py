@@ -44,15 +44,19 @@ from vampc.controllers.base import ControllerContext, FloatArray, Observation
 from vampc.errors import ConfigError, ControllerError
 
 if TYPE_CHECKING:
-    from vampc.model.camera import PointFeatures
+    from vampc.model.features import PointFeatures
     from vampc.model.robot import RobotModel
 
 __all__ = [
     "AdmittanceMatrices",
     "AdmittanceParams",
     "VisualAdmittance",
+    "admittance_drive",
     "admittance_matrices",
+    "first_order_admittance_step",
+    "ifcl_virtual_force_N",
     "normal_force_N",
+    "second_order_admittance_step",
     "translation_image_map",
 ]
 
@@ -192,6 +196,107 @@ def normal_force_N(obs: Observation) -> float:
     return float(np.dot(obs.force_world_N, obs.force_direction_world))
 
 
+def ifcl_virtual_force_N(
+    error_N: float,
+    previous_error_N: float,
+    integral_Ns: float,
+    dt_s: float,
+    params: AdmittanceParams,
+) -> float:
+    """The integral force control law (Eq. 19): ``F_v = K_d e_f_dot + K_p e_f + K_i int e_f``.
+
+    Args:
+        error_N: Force error ``e_f = F_d - F_e`` now, N.
+        previous_error_N: ``e_f`` at the previous sample, N (the derivative is the backward
+            difference ``(e_f - e_f_prev) / dt``).
+        integral_Ns: ``int e_f`` up to now (already clamped), N s.
+        dt_s: Sample period, s (> 0).
+        params: The gains K_p, K_i, K_d.
+
+    Returns:
+        The virtual force F_v along the force direction, N.
+    """
+    p = params
+    return p.kd_s * (error_N - previous_error_N) / dt_s + p.kp * error_N + p.ki_per_s * integral_Ns
+
+
+def admittance_drive(
+    image_map_px_per_m: FloatArray, direction_world: FloatArray, virtual_force_N: float
+) -> FloatArray:
+    """The right-hand side of the image-space admittance (Eq. 12-15, isotropic ``K_X = k_X I``).
+
+    Eq. 12-15 give ``K^_M e_s_ddot + K^_D e_s_dot + K^_S e_s = f_pumi`` with
+    ``f_pumi = J_sf^T d F_v`` and ``K^_X = k_X J_sf^T P_z`` (:func:`admittance_matrices`).
+    ``J_sf^T = J_s M^-1 J^T`` cancels from the left (``J_s`` of full column rank, Assumption 1),
+    leaving ``k_M e_s_ddot + k_D e_s_dot + k_S e_s = w`` with the drive computed here::
+
+        w = J_s J^+ d F_v        (N px/m; J_s J^+ from :func:`translation_image_map`)
+
+    Args:
+        image_map_px_per_m: ``J_s J^+``, px/m, shape (m, 3).
+        direction_world: Unit force direction d, world, shape (3,).
+        virtual_force_N: F_v of Eq. 19, N.
+
+    Returns:
+        ``w``, N px/m, shape (m,).
+    """
+    return image_map_px_per_m @ (direction_world * virtual_force_N)
+
+
+def first_order_admittance_step(
+    offset_px: FloatArray, drive: FloatArray, dt_s: float, params: AdmittanceParams
+) -> FloatArray:
+    """One exact zero-order-hold step of ``k_D e_s_dot + k_S e_s = w`` (Eq. 16, ``K_M = 0``).
+
+    ``e(t + dt) = phi e(t) + gain w`` with ``phi = exp(-dt k_S / k_D)``,
+    ``gain = (1 - phi) / k_S`` (limits: a static spring ``e = w / k_S`` for ``k_D = 0``, an
+    integrator ``e += dt w / k_D`` for ``k_S = 0``).
+
+    Args:
+        offset_px: ``e_s`` now, px, shape (m,).
+        drive: ``w`` (:func:`admittance_drive`), held over the step, N px/m, shape (m,).
+        dt_s: Step, s (> 0).
+        params: ``k_S`` (stiffness) and ``k_D`` (damping), not both 0.
+
+    Returns:
+        ``e_s`` after the step, px (a new array).
+    """
+    k_s, k_d = params.stiffness_N_per_m, params.damping_Ns_per_m
+    if k_d == 0.0:
+        phi, gain = 0.0, 1.0 / k_s
+    elif k_s == 0.0:
+        phi, gain = 1.0, dt_s / k_d
+    else:
+        rate = k_s / k_d
+        phi = math.exp(-rate * dt_s)
+        gain = -math.expm1(-rate * dt_s) / k_s
+    return phi * offset_px + gain * drive
+
+
+def second_order_admittance_step(
+    offset_px: FloatArray,
+    rate_px_s: FloatArray,
+    drive: FloatArray,
+    dt_s: float,
+    params: AdmittanceParams,
+) -> tuple[FloatArray, FloatArray]:
+    """One implicit-Euler step of ``k_M e_s_ddot + k_D e_s_dot + k_S e_s = w`` (Eq. 14).
+
+    Args:
+        offset_px: ``e_s`` now, px, shape (m,).
+        rate_px_s: ``e_s_dot`` now, px/s, shape (m,).
+        drive: ``w`` (:func:`admittance_drive`), N px/m, shape (m,).
+        dt_s: Step, s (> 0).
+        params: ``k_M`` (> 0), ``k_D``, ``k_S``.
+
+    Returns:
+        ``(e_s, e_s_dot)`` after the step, px and px/s (new arrays).
+    """
+    k_s, k_d, k_m = params.stiffness_N_per_m, params.damping_Ns_per_m, params.mass_kg
+    rate = (drive + (k_m / dt_s) * rate_px_s - k_s * offset_px) / (k_m / dt_s + k_d + dt_s * k_s)
+    return offset_px + dt_s * rate, rate
+
+
 class VisualAdmittance:
     """The visual-admittance trajectory generator: e_s such that s_r = s_d + e_s (Eq. 18).
 
@@ -268,19 +373,19 @@ class VisualAdmittance:
         if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0.0):
             raise ControllerError(f"VisualAdmittance.update: dt_s must be > 0, got {dt_s!r}")
         p = self.params
-        # Eq. 19: e_f = F_d - F_e along the command direction.
+        # Eq. 19: e_f = F_d - F_e along the command direction, its integral, the virtual force.
         error = float(obs.force_command_N) - normal_force_N(obs)
         previous = error if self._previous_error_N is None else self._previous_error_N
         integral = self._integral_Ns + dt_s * error
         if p.integral_limit_Ns is not None:
             integral = min(max(integral, -p.integral_limit_Ns), p.integral_limit_Ns)
-        virtual = p.kd_s * (error - previous) / dt_s + p.kp * error + p.ki_per_s * integral
+        virtual = ifcl_virtual_force_N(error, previous, integral, dt_s, p)
         self._previous_error_N = error
         self._integral_Ns = integral
         self._force_error_N = error
         self._virtual_force_N = virtual
 
-        # w = K^_D-normalised drive of Eq. 16: J_s J^+ d F_v (N px/m), = B^+ f_pumi.
+        # Eq. 12-15: the drive w = J_s J^+ d F_v of the image-space admittance.
         if virtual == 0.0:
             drive = np.zeros(self._dim)
         else:
@@ -291,29 +396,19 @@ class VisualAdmittance:
                 self._image_map = translation_image_map(
                     features.jacobian(obs.q), robot.ee_jacobian(obs.q)
                 )
-            drive = self._image_map @ (np.asarray(obs.force_direction_world, dtype=float) * virtual)
+            direction = np.asarray(obs.force_direction_world, dtype=float)
+            drive = admittance_drive(self._image_map, direction, virtual)
 
-        k_s, k_d, k_m = p.stiffness_N_per_m, p.damping_Ns_per_m, p.mass_kg
-        if k_m == 0.0:
-            # Exact zero-order-hold step of k_D e_dot + k_S e = w (Eq. 16).
-            if k_d == 0.0:
-                phi, gain = 0.0, 1.0 / k_s
-            elif k_s == 0.0:
-                phi, gain = 1.0, dt_s / k_d
-            else:
-                rate = k_s / k_d
-                phi = math.exp(-rate * dt_s)
-                gain = -math.expm1(-rate * dt_s) / k_s
+        if p.mass_kg == 0.0:
+            # Eq. 16: exact zero-order-hold step of the first-order admittance.
             previous_offset = self._offset_px
-            self._offset_px = phi * previous_offset + gain * drive
+            self._offset_px = first_order_admittance_step(previous_offset, drive, dt_s, p)
             self._previous_offset_px = previous_offset
             self._rate_dt_s = dt_s
         else:
-            # Implicit Euler of k_M e_ddot + k_D e_dot + k_S e = w (Eq. 14).
-            v = (drive + (k_m / dt_s) * self._rate() - k_s * self._offset_px) / (
-                k_m / dt_s + k_d + dt_s * k_s
+            # Eq. 14: implicit Euler of the second-order admittance.
+            self._offset_px, self._offset_rate_px_s = second_order_admittance_step(
+                self._offset_px, self._rate(), drive, dt_s, p
             )
-            self._offset_rate_px_s = v
             self._previous_offset_px = None
-            self._offset_px = self._offset_px + dt_s * v
         return self._offset_px.copy()

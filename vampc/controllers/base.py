@@ -21,8 +21,8 @@ from numpy.typing import NDArray
 from vampc.errors import ConfigError, ControllerError
 
 if TYPE_CHECKING:
-    from vampc.model.camera import PointFeatures
     from vampc.model.contact import Environment
+    from vampc.model.features import PointFeatures
     from vampc.model.references import DesiredPath, ForceCommand
     from vampc.model.robot import RobotModel
 

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from vampc.errors import ControllerError
@@ -30,8 +29,6 @@ if TYPE_CHECKING:
 __all__ = ["TorqueCommand", "TorqueGenerator"]
 
 FloatArray = NDArray[np.float64]
-
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 @dataclass(frozen=True)
@@ -52,7 +49,7 @@ class TorqueCommand:
 class TorqueGenerator:
     """Computed torque of the planned acceleration (Section 5.2, Eq. 24 for T).
 
-    Owns a private Pinocchio workspace; not thread-safe.
+    Evaluates ``RobotModel.inverse_dynamics`` (Eq. 1) on the robot's workspace; not thread-safe.
 
     Args:
         robot: The controller's robot model.
@@ -70,9 +67,6 @@ class TorqueGenerator:
         if limit.shape != (self.n,):
             raise ControllerError(f"torque_limit_Nm must have shape ({self.n},), got {limit.shape}")
         self.torque_limit_Nm = limit
-        self._model = robot.model
-        self._data = robot.model.createData()
-        self._fid = int(robot.ee_frame_id)
 
     def torque(
         self,
@@ -106,15 +100,15 @@ class TorqueGenerator:
         if not math.isfinite(float(q.sum()) + float(dq.sum()) + float(u.sum())):
             for name, value in (("q", q), ("dq", dq), ("acceleration_rad_s2", u)):
                 self._vector(value, name)
-        model, data = self._model, self._data
-        tau = pin.rnea(model, data, q, dq, u)  # M u + C dq + G (a new array)
+        f: FloatArray | None = None
         if force_world_N is not None:
             f = np.asarray(force_world_N, dtype=np.float64)
             if f.shape != (3,) or not math.isfinite(float(f.sum())):
                 raise ControllerError(f"force_world_N must be a finite 3-vector, got {f}")
-            if f[0] != 0.0 or f[1] != 0.0 or f[2] != 0.0:
-                jac = pin.computeFrameJacobian(model, data, q, self._fid, _LWA)
-                tau += jac[:3].T @ f  # + J^T F_meas (Eq. 1)
+            if f[0] == 0.0 and f[1] == 0.0 and f[2] == 0.0:
+                f = None  # J^T 0 = 0: skip the Jacobian
+        # Eq. 24 solved for T: tau = M u + C dq + G + J^T F_meas (Eq. 1).
+        tau = self.robot.inverse_dynamics_unchecked(q, dq, u, f)
         excess = float((np.abs(tau) - self.torque_limit_Nm).max())
         return TorqueCommand(torque_Nm=tau, saturates=excess > 0.0, max_excess_Nm=excess)
 

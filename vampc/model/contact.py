@@ -1,4 +1,4 @@
-"""Contact environment and force sensor (Eq. 10 of the paper, with K_M neglected as in Section 5).
+"""Contact environment (Eq. 10 of the paper, with K_M neglected as in Section 5).
 
 The environment is a set of frictionless, unilateral, spring-damper planes. A plane pushes back on
 the tool only while the tool penetrates it, and it never pulls:
@@ -31,13 +31,9 @@ import numpy.typing as npt
 from vampc._validation import vector3
 from vampc.errors import ContactError
 
-__all__ = ["ContactPlane", "Environment", "ForceSensor"]
+__all__ = ["ContactPlane", "Environment"]
 
 FloatArray = npt.NDArray[np.float64]
-
-# Tolerance, in samples, used when deciding whether a sensor sample is due at ``t_s``: a time that
-# is a float-rounded multiple of the sample period (k * dt accumulated, k / rate, ...) still counts.
-_SAMPLE_EPS = 1e-6
 
 
 def _vector3(value: npt.ArrayLike, name: str) -> FloatArray:
@@ -293,130 +289,3 @@ class Environment:
             [offset - (nx * x + ny * y + nz * z) for nx, ny, nz, offset, _, _ in self._coeffs],
             dtype=np.float64,
         )
-
-
-class ForceSensor:
-    """A sampled force sensor with constant bias and seeded Gaussian noise.
-
-    Samples are taken at the times ``k / rate_Hz`` (k = 0, 1, 2, ...). Between samples the last
-    measurement is held. A measurement is ``force_world + bias_N + N(0, noise_std_N^2 I)``, the
-    noise drawn from the sensor's own ``numpy.random.default_rng(seed)``; :meth:`reset` restores
-    the initial state so that runs are reproducible.
-
-    The returned array is read-only and is the same object while held; copy it to modify it.
-    Times are expected to be non-decreasing between resets (a time before the last sample just
-    holds the last measurement).
-
-    Args:
-        rate_Hz: Sample rate, Hz (> 0).
-        noise_std_N: Standard deviation of the noise on each component, N (>= 0).
-        bias_N: Constant bias added to every measurement, world frame, N, shape (3,).
-        seed: Seed of the noise generator.
-
-    Raises:
-        ContactError: On a non-positive or non-finite rate, a negative or non-finite noise, or a
-            bias that is not a finite 3-vector.
-    """
-
-    __slots__ = (
-        "_bias",
-        "_bias_xyz",
-        "_initial_rng_state",
-        "_last",
-        "_last_sample_time_s",
-        "_next_index",
-        "_noise_std",
-        "_rate",
-        "_rng",
-        "_seed",
-    )
-
-    def __init__(
-        self,
-        rate_Hz: float = 1000.0,
-        noise_std_N: float = 0.0,
-        bias_N: npt.ArrayLike = (0.0, 0.0, 0.0),
-        seed: int | None = 0,
-    ) -> None:
-        try:
-            rate = float(rate_Hz)
-        except (TypeError, ValueError) as e:
-            raise ContactError(f"ForceSensor rate_Hz must be a number, got {rate_Hz!r}") from e
-        if not math.isfinite(rate) or rate <= 0.0:
-            raise ContactError(f"ForceSensor rate_Hz must be finite and > 0, got {rate_Hz!r}")
-        self._rate = rate
-        self._noise_std = _nonnegative(noise_std_N, "ForceSensor noise_std_N")
-        self._bias = _vector3(bias_N, "ForceSensor bias_N")
-        self._bias_xyz = tuple(self._bias.tolist())
-        self._seed = seed
-        self._rng = np.random.default_rng(seed)
-        self._initial_rng_state = self._rng.bit_generator.state
-        self._last: FloatArray | None = None
-        self._last_sample_time_s: float | None = None
-        self._next_index = 0
-
-    @property
-    def rate_Hz(self) -> float:
-        """Sample rate, Hz."""
-        return self._rate
-
-    @property
-    def noise_std_N(self) -> float:
-        """Standard deviation of the noise on each component, N."""
-        return self._noise_std
-
-    @property
-    def bias_N(self) -> FloatArray:
-        """Constant measurement bias, world frame, N, shape (3,), read-only."""
-        return self._bias
-
-    @property
-    def seed(self) -> int | None:
-        """Seed of the noise generator."""
-        return self._seed
-
-    @property
-    def last_sample_time_s(self) -> float | None:
-        """Time of the last sample, s (``k / rate_Hz``), or None before the first sample."""
-        return self._last_sample_time_s
-
-    def reset(self) -> None:
-        """Forget the held measurement and restore the initial noise generator state."""
-        self._rng.bit_generator.state = self._initial_rng_state
-        self._last = None
-        self._last_sample_time_s = None
-        self._next_index = 0
-
-    def sample(self, t_s: float, force_world: npt.ArrayLike) -> FloatArray:
-        """Read the sensor at time ``t_s``.
-
-        A new measurement is taken if a sample time ``k / rate_Hz`` has been reached since the
-        last one (or on the first call after construction or :meth:`reset`); otherwise the last
-        measurement is returned unchanged and ``force_world`` is not read.
-
-        Args:
-            t_s: Current time, s.
-            force_world: True force (on the environment, world frame), N, shape (3,).
-
-        Returns:
-            The measured force, world frame, N, shape (3,), read-only.
-
-        Raises:
-            ContactError: If ``force_world`` does not have shape (3,) when a sample is taken.
-        """
-        index = math.floor(t_s * self._rate + _SAMPLE_EPS)
-        last = self._last
-        if last is not None and index < self._next_index:
-            return last
-        fx, fy, fz = _xyz(force_world, "force_world")
-        bx, by, bz = self._bias_xyz
-        if self._noise_std > 0.0:
-            nx, ny, nz = self._rng.normal(0.0, self._noise_std, 3).tolist()
-            m = np.array((fx + bx + nx, fy + by + ny, fz + bz + nz))
-        else:
-            m = np.array((fx + bx, fy + by, fz + bz))
-        m.flags.writeable = False
-        self._last = m
-        self._next_index = index + 1
-        self._last_sample_time_s = index / self._rate
-        return m

@@ -24,11 +24,9 @@ one per thread instead). Every method returns fresh arrays that do not alias tha
 from __future__ import annotations
 
 import functools
-import site
-import sys
-import sysconfig
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -220,37 +218,33 @@ class JointLimits:
 # --------------------------------------------------------------------------------------------
 
 
-def _site_dirs() -> list[Path]:
-    candidates: list[str] = []
-    paths = sysconfig.get_paths()
-    candidates += [paths.get("purelib", ""), paths.get("platlib", "")]
-    try:
-        candidates += list(site.getsitepackages())
-    except AttributeError:  # some virtualenv flavours lack it
-        pass
-    try:
-        candidates.append(site.getusersitepackages())
-    except AttributeError:
-        pass
-    candidates += sys.path
-    unique: list[Path] = []
-    for candidate in candidates:
-        if candidate and Path(candidate) not in unique:
-            unique.append(Path(candidate))
-    return unique
+#: The PyPI distribution that ships the robots (a cmeel wheel: data files, no Python module).
+_EXAMPLE_ROBOT_DATA_DISTRIBUTION = "example-robot-data"
+#: Where that distribution installs its ``share`` folder (relative to its install location).
+_EXAMPLE_ROBOT_DATA_SHARE = "cmeel.prefix/share"
 
 
 @functools.lru_cache(maxsize=1)
 def _example_robot_data_share() -> Path:
-    """The ``cmeel.prefix/share`` folder that holds ``example-robot-data/robots``."""
-    for directory in _site_dirs():
-        share = directory / "cmeel.prefix" / "share"
-        if (share / "example-robot-data" / "robots").is_dir():
-            return share
-    raise RobotModelError(
-        "example-robot-data is not installed (no cmeel.prefix/share/example-robot-data/robots "
-        "in the site-packages folders); install it with `pip install example-robot-data`"
-    )
+    """The installed ``share`` folder that holds ``example-robot-data/robots``.
+
+    Located through the distribution's own install record (``importlib.metadata``): the
+    example-robot-data 6.0.0 wheel ships the URDFs as data files only, without the
+    ``example_robot_data`` Python module (``getModelPath``/``load``) of the robotpkg/conda builds.
+    """
+    try:
+        distribution = metadata.distribution(_EXAMPLE_ROBOT_DATA_DISTRIBUTION)
+    except metadata.PackageNotFoundError as e:
+        raise RobotModelError(
+            "example-robot-data is not installed; install it with `pip install example-robot-data`"
+        ) from e
+    share = Path(str(distribution.locate_file(_EXAMPLE_ROBOT_DATA_SHARE)))
+    if not (share / "example-robot-data" / "robots").is_dir():
+        raise RobotModelError(
+            "example-robot-data is installed but has no share/example-robot-data/robots folder",
+            source=share,
+        )
+    return share
 
 
 def _example_robot(name: str) -> _ExampleRobot:
@@ -287,11 +281,6 @@ def example_robot_data_urdf(name: str) -> tuple[Path, list[str]]:
 # --------------------------------------------------------------------------------------------
 # Robot model
 # --------------------------------------------------------------------------------------------
-
-
-def _skew(v: FloatArray) -> FloatArray:
-    """Cross-product matrix ``[v]_x`` with ``[v]_x w = v x w``."""
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def _frame_names(model: pin.Model) -> list[str]:
@@ -680,6 +669,8 @@ class RobotModel:
     ) -> FloatArray:
         """Joint accelerations from ``M ddq + C dq + G + J^T f_ee = tau`` (Eq. 1).
 
+        Checks the arguments, then runs :meth:`forward_dynamics_unchecked`.
+
         Args:
             q: Joint positions, rad, shape ``(n,)``.
             dq: Joint velocities, rad/s, shape ``(n,)``.
@@ -689,17 +680,38 @@ class RobotModel:
 
         Returns:
             ``ddq``, rad/s^2, shape ``(n,)``.
+
+        Raises:
+            RobotModelError: If an argument has the wrong shape.
         """
         q, dq = self._vector(q, "q"), self._vector(dq, "dq")
         tau = self._vector(tau, "tau")
+        f = None if f_ee is None else self._vector(f_ee, "f_ee", 3)
+        return self.forward_dynamics_unchecked(q, dq, tau, f)
+
+    def forward_dynamics_unchecked(
+        self, q: FloatArray, dq: FloatArray, tau: FloatArray, f_ee: FloatArray | None = None
+    ) -> FloatArray:
+        """:meth:`forward_dynamics` (Eq. 1, Pinocchio's ABA) without argument checks.
+
+        The plant's 1 kHz path: the arguments must already be float64 arrays of shape ``(n,)``
+        (``f_ee``: ``(3,)`` or ``None``), checked once where they enter (scenario, plant reset).
+
+        Returns:
+            ``ddq``, rad/s^2, shape ``(n,)`` (a new array).
+        """
+        model, data = self.model, self.data
         if f_ee is not None:
-            tau = tau - self.ee_jacobian(q).T @ self._vector(f_ee, "f_ee", 3)  # Eq. 1
-        return np.array(pin.aba(self.model, self.data, q, dq, tau))
+            jac = pin.computeFrameJacobian(model, data, q, self.ee_frame_id, _LWA)[:3]
+            tau = tau - jac.T @ f_ee  # Eq. 1: M ddq + C dq + G = tau - J^T f_ee
+        return pin.aba(model, data, q, dq, tau)
 
     def inverse_dynamics(
         self, q: ArrayLike, dq: ArrayLike, ddq: ArrayLike, f_ee: ArrayLike | None = None
     ) -> FloatArray:
         """Joint torques ``tau = M ddq + C dq + G + J^T f_ee`` (Eq. 1).
+
+        Checks the arguments, then runs :meth:`inverse_dynamics_unchecked`.
 
         Args:
             q: Joint positions, rad, shape ``(n,)``.
@@ -710,12 +722,31 @@ class RobotModel:
 
         Returns:
             ``tau``, Nm, shape ``(n,)``.
+
+        Raises:
+            RobotModelError: If an argument has the wrong shape.
         """
         q, dq = self._vector(q, "q"), self._vector(dq, "dq")
         ddq = self._vector(ddq, "ddq")
-        tau = np.array(pin.rnea(self.model, self.data, q, dq, ddq))
+        f = None if f_ee is None else self._vector(f_ee, "f_ee", 3)
+        return self.inverse_dynamics_unchecked(q, dq, ddq, f)
+
+    def inverse_dynamics_unchecked(
+        self, q: FloatArray, dq: FloatArray, ddq: FloatArray, f_ee: FloatArray | None = None
+    ) -> FloatArray:
+        """:meth:`inverse_dynamics` (Eq. 1, Pinocchio's RNEA) without argument checks.
+
+        The torque generator's 1 kHz path (Eq. 24 solved for the torque): the arguments must
+        already be float64 arrays of shape ``(n,)`` (``f_ee``: ``(3,)`` or ``None``).
+
+        Returns:
+            ``tau``, Nm, shape ``(n,)`` (a new array).
+        """
+        model, data = self.model, self.data
+        tau = pin.rnea(model, data, q, dq, ddq)  # M ddq + C dq + G (a new array)
         if f_ee is not None:
-            tau += self.ee_jacobian(q).T @ self._vector(f_ee, "f_ee", 3)  # Eq. 1
+            jac = pin.computeFrameJacobian(model, data, q, self.ee_frame_id, _LWA)[:3]
+            tau += jac.T @ f_ee  # Eq. 1: + J^T f_ee
         return tau
 
     # ---------------------------------------------------------------- frame kinematics
@@ -791,6 +822,39 @@ class RobotModel:
         """
         return self.frame_drift(q, dq, self.ee_frame_id)[:3]
 
+    def ee_pose_velocity(
+        self, q: ArrayLike, dq: ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Pose and linear velocity of the end-effector frame in one kinematics pass.
+
+        Checks the arguments, then runs :meth:`ee_pose_velocity_unchecked`.
+
+        Args:
+            q: Joint positions, rad, shape ``(n,)``.
+            dq: Joint velocities, rad/s, shape ``(n,)``.
+
+        Returns:
+            ``(rotation_ee_to_world (3, 3), position_world (3,) m, velocity_world (3,) m/s)``;
+            the velocity is ``J(q) dq`` of the frame origin.
+
+        Raises:
+            RobotModelError: If an argument has the wrong shape.
+        """
+        return self.ee_pose_velocity_unchecked(self._vector(q, "q"), self._vector(dq, "dq"))
+
+    def ee_pose_velocity_unchecked(
+        self, q: FloatArray, dq: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`ee_pose_velocity` without argument checks (the plant's 1 kHz path).
+
+        ``q``, ``dq`` must already be float64 arrays of shape ``(n,)``. Returns new arrays.
+        """
+        model, data, fid = self.model, self.data, self.ee_frame_id
+        pin.forwardKinematics(model, data, q, dq)
+        placement = pin.updateFramePlacement(model, data, fid)
+        velocity = pin.getFrameVelocity(model, data, fid, _LWA).linear
+        return placement.rotation.copy(), placement.translation.copy(), velocity
+
     # ---------------------------------------------------------------- points fixed in a frame
 
     def point_position(self, q: ArrayLike, frame: Frame, offset_frame: ArrayLike) -> FloatArray:
@@ -825,7 +889,7 @@ class RobotModel:
         jac = pin.computeFrameJacobian(self.model, self.data, q, fid, _LWA)
         # computeFrameJacobian ran forward kinematics; the frame placement is current.
         r_world = pin.updateFramePlacement(self.model, self.data, fid).rotation @ offset
-        return np.array(jac[:3] - _skew(r_world) @ jac[3:])
+        return np.array(jac[:3] - pin.skew(r_world) @ jac[3:])
 
     def point_drift(
         self, q: ArrayLike, dq: ArrayLike, frame: Frame, offset_frame: ArrayLike

@@ -2,9 +2,9 @@
 
 ``load_scenario(path)`` reads the YAML, validates it into a frozen :class:`ScenarioConfig`
 (unknown keys and wrong types are refused with the file and the dotted key), and builds the
-parts. Parts that hold random number generators (camera noise, force sensor) are built anew for
-each run by :meth:`Scenario.build_camera` / :meth:`Scenario.build_force_sensor`, seeded from
-``simulation.seed``, so that the same scenario and seed give the same log bit for bit.
+model parts. The simulator builds its own plant robot (:meth:`Scenario.build_robot`) and its
+seeded sensors (:mod:`vampc.sim.sensors`) for each run, so that the same scenario and seed give
+the same log bit for bit.
 """
 
 from __future__ import annotations
@@ -16,12 +16,14 @@ from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
+import pinocchio as pin
 import yaml
 from numpy.typing import NDArray
 
 from vampc.errors import ConfigError, RobotModelError, VampcError
-from vampc.model.camera import CameraIntrinsics, PinholeCamera, PointFeatures
-from vampc.model.contact import ContactPlane, Environment, ForceSensor
+from vampc.model.camera import CameraIntrinsics, PinholeCamera
+from vampc.model.contact import ContactPlane, Environment
+from vampc.model.features import PointFeatures
 from vampc.model.references import DesiredPath, ForceCommand, PathPhase
 from vampc.model.robot import RobotModel
 from vampc.scenario.schema import ScenarioConfig, parse_scenario_dict
@@ -55,21 +57,12 @@ def default_scenario_path() -> Path:
     return _scenario_dir() / "two_link_paper.yaml"
 
 
-def _rotation_rpy(rpy_rad: tuple[float, float, float]) -> FloatArray:
-    """Rotation Rz(yaw) Ry(pitch) Rx(roll)."""
-    roll, pitch, yaw = rpy_rad
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return rz @ ry @ rx
-
-
-def _transform(position: tuple[float, float, float], rpy_rad: tuple[float, float, float]):
+def _transform(
+    position: tuple[float, float, float], rpy_rad: tuple[float, float, float]
+) -> FloatArray:
+    """4x4 pose from a position (m) and URDF roll-pitch-yaw (rad): Rz(yaw) Ry(pitch) Rx(roll)."""
     out = np.eye(4)
-    out[:3, :3] = _rotation_rpy(rpy_rad)
+    out[:3, :3] = pin.rpy.rpyToMatrix(*rpy_rad)
     out[:3, 3] = position
     return out
 
@@ -91,7 +84,7 @@ class Scenario:
         config: The validated configuration.
         path: The scenario file (None for a scenario built from a mapping).
         robot: The robot model (the controller's; the simulator builds its own plant copy).
-        camera: The camera (noise-free copy; runs use :meth:`build_camera`).
+        camera: The camera (its pose and intrinsics; the simulator adds the pixel noise).
         point_features: The feature model of the controller.
         environment: Contact planes.
         path_reference: The desired end-effector path.
@@ -168,21 +161,6 @@ class Scenario:
         """A fresh robot model (the plant's own copy)."""
         return _build_robot(self.config, self.path)
 
-    def build_camera(self, seed: int | None = None) -> PinholeCamera:
-        """A fresh camera whose noise generator is seeded (default ``simulation.seed``)."""
-        return _build_camera(
-            self.config, self.path, self.config.simulation.seed if seed is None else seed
-        )
-
-    def build_force_sensor(self, seed: int | None = None) -> ForceSensor:
-        """A fresh force sensor seeded from ``simulation.seed`` (+1, independent of the camera)."""
-        cfg = self.config.force_sensor
-        base = self.config.simulation.seed if seed is None else seed
-        try:
-            return ForceSensor(cfg.rate_Hz, cfg.noise_std_N, cfg.bias_N, seed=base + 1)
-        except VampcError as e:
-            raise ConfigError(str(e), file=self.path, key="force_sensor") from e
-
     def to_yaml(self) -> str:
         """The scenario as YAML, with the URDF path made absolute (a run folder's copy)."""
         import json
@@ -251,7 +229,7 @@ def _build_robot(config: ScenarioConfig, file: Path | None) -> RobotModel:
         raise ConfigError(text, file=file, key=key) from e
 
 
-def _build_camera(config: ScenarioConfig, file: Path | None, seed: int) -> PinholeCamera:
+def _build_camera(config: ScenarioConfig, file: Path | None) -> PinholeCamera:
     cc = config.camera
     width, height = cc.resolution_px
     try:
@@ -277,8 +255,6 @@ def _build_camera(config: ScenarioConfig, file: Path | None, seed: int) -> Pinho
                 transform_camera_to_world=_transform(
                     cc.eye_to_hand.position_world_m, cc.eye_to_hand.rpy_rad
                 ),
-                pixel_noise_std_px=cc.pixel_noise_std_px,
-                seed=seed,
             )
         mount = cc.eye_in_hand
         if mount is None:  # pragma: no cover - CameraConfig's validator guarantees one of them
@@ -288,8 +264,6 @@ def _build_camera(config: ScenarioConfig, file: Path | None, seed: int) -> Pinho
             frame_rate_Hz=cc.frame_rate_Hz,
             mount_frame=mount.frame,
             transform_camera_to_frame=_transform(mount.position_m, mount.rpy_rad),
-            pixel_noise_std_px=cc.pixel_noise_std_px,
-            seed=seed,
         )
     except VampcError as e:
         raise ConfigError(str(e), file=file, key="camera") from e
@@ -330,7 +304,7 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
     if np.any(accel <= 0):
         raise ConfigError("must be > 0", file=file, key="robot.acceleration_limit_rad_s2")
 
-    camera = _build_camera(config, file, config.simulation.seed)
+    camera = _build_camera(config, file)
     feature_frame = config.features.frame or robot.ee_frame
     try:
         features = PointFeatures(camera, robot, np.asarray(config.features.points_m), feature_frame)
@@ -383,7 +357,7 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
 
     tc = config.trajectory
     if tc.rpy_rad is not None:
-        rotation = _rotation_rpy(tc.rpy_rad)
+        rotation = pin.rpy.rpyToMatrix(*tc.rpy_rad)
     else:
         rotation = robot.frame_placement(q0, robot.ee_frame)[0]
     try:

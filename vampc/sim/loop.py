@@ -1,19 +1,20 @@
 """The multi-rate simulator (Section 5.2): plant and joint/force sensors at 1 kHz, camera 50 Hz.
 
-Per plant step ``i`` (time ``t = i dt``):
+Per plant step ``i`` (time ``t = i dt``), :func:`simulate` runs these named steps:
 
-1. sensors: joints (exact), force sensor at its rate (held), camera at its frame rate (held
-   between frames, seeded pixel noise);
-2. the controller is called at its own rate with an :class:`Observation` and returns a torque
-   command (held between calls);
+1. sensors (:mod:`vampc.sim.sensors`): joints (exact), force sensor at its rate (held), camera at
+   its frame rate (held between frames, seeded pixel noise);
+2. observation and controller: at its own rate the controller turns an :class:`Observation` into
+   a torque command (held between calls);
 3. actuator saturation at the torque limits (``tau = clip(tau_cmd, -tau_max, tau_max)``);
-4. forward dynamics with the contact force, Eq. 1: ``M ddq + C dq + G + J^T F_e = tau``
-   (Pinocchio's ABA), and a semi-implicit Euler step ``dq += dt ddq; q += dt dq``;
-5. a log row: the state at ``t``, the torques applied over ``[t, t + dt)`` and the contact
-   force at ``t``.
+4. a log row: the state at ``t``, the torques applied over ``[t, t + dt)`` and the contact
+   force at ``t``;
+5. the plant step (:class:`vampc.sim.plant.PinocchioPlant`): forward dynamics with the contact
+   force, Eq. 1: ``M ddq + C dq + G + J^T F_e = tau`` (``RobotModel.forward_dynamics``, Pinocchio's
+   ABA), and a semi-implicit Euler step ``dq += dt ddq; q += dt dq``.
 
-The loop reads only the plant's own robot model; the controller sees only observations. The same
-scenario and seed give the same log, bit for bit.
+The plant has its own robot model; the controller sees only observations. The same scenario and
+seed give the same log, bit for bit.
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from vampc.controllers.base import (
@@ -34,12 +34,15 @@ from vampc.controllers.base import (
     Observation,
     make_controller,
 )
-from vampc.errors import ConfigError, ControllerError, SimulationError
+from vampc.errors import ConfigError, ControllerError, SimulationError, VampcError
+from vampc.model.features import FrameStates, PointFeatures
+from vampc.sim.log import Log
+from vampc.sim.plant import PinocchioPlant, PlantState
+from vampc.sim.sensors import CameraSensor, ForceSensor
 
 if TYPE_CHECKING:
+    from vampc.model.robot import RobotModel
     from vampc.scenario.load import Scenario
-
-from vampc.sim.log import Log
 
 __all__ = ["Log", "build_controller", "controller_context", "simulate"]
 
@@ -154,163 +157,58 @@ def simulate(
     if not (math.isfinite(duration) and duration > 0):
         raise ConfigError(f"duration must be > 0, got {duration}", key="simulation.duration_s")
     dt = 1.0 / sim.plant_rate_Hz
-    n_steps = round(duration * sim.plant_rate_Hz) + 1
+    ctrl_period_steps = _controller_period_steps(controller, sim.plant_rate_Hz)
 
-    plant = scenario.build_robot()
-    model, data = plant.model, plant.data
-    ee = plant.ee_frame_id
-    n = plant.n
-    camera = scenario.build_camera()
-    from vampc.model.camera import PointFeatures
-
+    plant_robot = scenario.build_robot()
+    plant = PinocchioPlant(plant_robot, scenario.environment)
     plant_features = PointFeatures(
-        camera,
-        plant,
-        scenario.point_features.points,
-        scenario.point_features.frame,
+        scenario.camera, plant_robot, scenario.point_features.points, scenario.point_features.frame
     )
-    sensor = scenario.build_force_sensor()
-    env = scenario.environment
-    path = scenario.path_reference
-    force_cmd = scenario.force_command
-    direction = np.asarray(force_cmd.direction_world, dtype=float)
-    tau_max = np.asarray(plant.limits.torque_limit_Nm, dtype=float)
-    m = plant_features.dim
+    camera, force_sensor = _build_sensors(scenario, plant_features)
+    tau_max = np.asarray(plant_robot.limits.torque_limit_Nm, dtype=float)
+    log = _empty_log(scenario, controller.name, duration, tau_max)
+    direction = log.force_direction_world
+    desired_features, desired_position = log.desired_features_px, log.desired_position_world
+    force_command, phases = log.force_command_N.tolist(), log.phase
+    rotation_tool = np.empty((log.n_steps, 3, 3))
 
-    camera_period = 1.0 / camera.frame_rate_Hz
-    rate = float(controller.rate_Hz)
-    if not (math.isfinite(rate) and 0.0 < rate <= sim.plant_rate_Hz):
-        raise ControllerError(
-            f"controller '{controller.name}' has rate_Hz = {controller.rate_Hz}; it must be > 0 "
-            f"and at most the plant rate ({sim.plant_rate_Hz} Hz)"
-        )
-    ctrl_period_steps = round(sim.plant_rate_Hz / rate)
-    if abs(ctrl_period_steps * rate - sim.plant_rate_Hz) > 1e-6 * sim.plant_rate_Hz:
-        raise ControllerError(
-            f"controller '{controller.name}' has rate_Hz = {rate}, which does not divide the "
-            f"plant rate ({sim.plant_rate_Hz} Hz)"
-        )
-
-    log = Log(
-        scenario=scenario.name,
-        controller=controller.name,
-        t_s=cast(FloatArray, np.arange(n_steps) * dt),  # int array * float -> float64
-        q=np.empty((n_steps, n)),
-        dq=np.empty((n_steps, n)),
-        tau_Nm=np.empty((n_steps, n)),
-        tau_cmd_Nm=np.empty((n_steps, n)),
-        force_world_N=np.empty((n_steps, 3)),
-        force_measured_N=np.empty((n_steps, 3)),
-        force_command_N=np.empty(n_steps),
-        force_direction_world=direction,
-        position_world=np.empty((n_steps, 3)),
-        desired_position_world=np.empty((n_steps, 3)),
-        features_px=np.empty((n_steps, m)),
-        desired_features_px=np.empty((n_steps, m)),
-        reference_features_px=np.empty((n_steps, m)),
-        true_features_px=np.empty((n_steps, m)),
-        phase=np.empty(n_steps, dtype=object),
-        torque_limit_Nm=tau_max,
-        image_lower_px=scenario.image_lower_px,
-        image_upper_px=scenario.image_upper_px,
-    )
-
-    q = scenario.initial_q.copy()
-    dq = scenario.initial_dq.copy()
-    tau_cmd = np.zeros(n)
+    state = plant.reset(scenario.initial_q, scenario.initial_dq)
+    tau_cmd = np.zeros(plant.n)
     s_ref: FloatArray | None = None
-    s_meas = np.zeros(m)
-    camera_time = -math.inf
-    next_frame_index = 0
-    lwa = pin.LOCAL_WORLD_ALIGNED
-    zero3 = np.zeros(3)
-    rotation_ee = np.empty((n_steps, 3, 3))
-
-    # References depend on time only: evaluated for the whole run before the loop.
-    for i, t in enumerate(log.t_s):
-        log.desired_position_world[i] = path.position(t)
-        log.force_command_N[i] = force_cmd.magnitude_N(t)
-        log.phase[i] = path.phase_name(t)
-    log.desired_features_px[:] = _desired_features(scenario, log)
-    desired_features = log.desired_features_px
-    desired_position = log.desired_position_world
-    force_command = log.force_command_N.tolist()
-    phases = log.phase
-
     bar = _progress_bar(duration, progress)
     wall0 = time.perf_counter()
-    for i in range(n_steps):
+    for i in range(log.n_steps):
         t = i * dt
-        # -- plant kinematics and contact (true values) --
-        pin.forwardKinematics(model, data, q, dq)
-        placement = pin.updateFramePlacement(model, data, ee)
-        p_ee = placement.translation.copy()
-        rotation_ee[i] = placement.rotation
-        v_ee = pin.getFrameVelocity(model, data, ee, lwa).linear
-        f_true = env.force_on_environment(p_ee, v_ee) if not env.is_empty else zero3
-        # -- sensors --
-        new_frame = False
-        if t + 1e-9 >= next_frame_index * camera_period:
-            s_true = plant_features.features(q)
-            s_meas = camera.noisy(s_true) if camera.pixel_noise_std_px > 0 else s_true
-            camera_time = t
-            next_frame_index += 1
-            new_frame = True
-        f_meas = sensor.sample(t, f_true)
-        s_d = desired_features[i]
-        # -- controller at its rate --
+        # -- sensors: camera at its frame rate (held), force sensor at its rate (held) --
+        new_frame = camera.sample(t, state.q)
+        f_meas = force_sensor.sample(t, state.contact_force_world_N)
+        # -- observation and controller, at the controller's rate (the command is held) --
         if i % ctrl_period_steps == 0:
             obs = Observation(
                 t_s=t,
-                q=q.copy(),
-                dq=dq.copy(),
-                features_px=s_meas,
-                camera_time_s=camera_time,
+                q=state.q.copy(),
+                dq=state.dq.copy(),
+                features_px=camera.features_px,
+                camera_time_s=camera.frame_time_s,
                 new_camera_frame=new_frame,
                 force_world_N=np.array(f_meas, dtype=float),
-                desired_features_px=s_d,
+                desired_features_px=desired_features[i],
                 desired_position_world=desired_position[i],
                 force_command_N=force_command[i],
                 force_direction_world=direction,
                 phase=phases[i],
             )
-            out = controller.step(obs)
-            tau_cmd = np.asarray(out.torque_Nm, dtype=float)
-            if tau_cmd.shape != (n,) or not math.isfinite(float(tau_cmd.sum())):
-                raise SimulationError(
-                    f"controller '{controller.name}' returned a non-finite or wrong-shape torque "
-                    f"{tau_cmd!r}; expected {n} finite values",
-                    time_s=t,
-                )
-            s_ref = out.reference_features_px
-            if out.solve_ms is not None:
-                log.solve_ms.append(float(out.solve_ms))
-            events = out.info.get("events") if out.info else None
-            if events:
-                log.events.append({"t_s": t, **events})
+            tau_cmd, s_ref = _control(controller, obs, plant.n, log)
         # -- actuator saturation (the only clipping in the loop, and it is logged) --
         tau = np.minimum(np.maximum(tau_cmd, -tau_max), tau_max)
-        # -- log row --
-        log.q[i] = q
-        log.dq[i] = dq
-        log.tau_Nm[i] = tau
-        log.tau_cmd_Nm[i] = tau_cmd
-        log.force_world_N[i] = f_true
-        log.force_measured_N[i] = f_meas
-        log.position_world[i] = p_ee
-        log.features_px[i] = s_meas
-        log.reference_features_px[i] = s_d if s_ref is None else s_ref
+        # -- log row: the state at t, the torque applied over [t, t + dt) --
+        _log_row(log, i, state, tau, tau_cmd, f_meas, camera.features_px, s_ref)
+        rotation_tool[i] = state.tool_rotation_world
         if on_step is not None:
-            on_step(t, q)
-        # -- forward dynamics with the contact force (Eq. 1) and semi-implicit Euler --
-        if f_true is zero3:
-            ddq = pin.aba(model, data, q, dq, tau)
-        else:
-            jac = pin.computeFrameJacobian(model, data, q, ee, lwa)[:3]
-            ddq = pin.aba(model, data, q, dq, tau - jac.T @ f_true)
-        dq = dq + dt * ddq
-        q = q + dt * dq
-        if not math.isfinite(float(q.sum()) + float(dq.sum())):  # NaN or inf anywhere
+            on_step(t, state.q)
+        # -- plant step: forward dynamics with the contact force (Eq. 1), semi-implicit Euler --
+        state = plant.step(tau, dt)
+        if not math.isfinite(float(state.q.sum()) + float(state.dq.sum())):  # NaN or inf
             raise SimulationError("the state became non-finite (diverged)", time_s=t)
         if bar is not None and i % 100 == 0:
             elapsed = time.perf_counter() - wall0
@@ -322,8 +220,134 @@ def simulate(
         bar.close()
     log.phase = log.phase.astype(str)
     # Noise-free features for the metrics, after the loop (the controller never sees them).
-    log.true_features_px[:] = _true_features(plant_features, plant, log, rotation_ee)
+    log.true_features_px[:] = _true_features(plant_features, plant_robot, log, rotation_tool)
     return log
+
+
+def _controller_period_steps(controller: Controller, plant_rate_Hz: float) -> int:
+    """Plant steps per controller call; the controller rate must divide the plant rate."""
+    rate = float(controller.rate_Hz)
+    if not (math.isfinite(rate) and 0.0 < rate <= plant_rate_Hz):
+        raise ControllerError(
+            f"controller '{controller.name}' has rate_Hz = {controller.rate_Hz}; it must be > 0 "
+            f"and at most the plant rate ({plant_rate_Hz} Hz)"
+        )
+    steps = round(plant_rate_Hz / rate)
+    if abs(steps * rate - plant_rate_Hz) > 1e-6 * plant_rate_Hz:
+        raise ControllerError(
+            f"controller '{controller.name}' has rate_Hz = {rate}, which does not divide the "
+            f"plant rate ({plant_rate_Hz} Hz)"
+        )
+    return int(steps)
+
+
+def _build_sensors(
+    scenario: Scenario, plant_features: PointFeatures
+) -> tuple[CameraSensor, ForceSensor]:
+    """The camera and force sensors of a run, seeded from ``simulation.seed`` (camera: the seed,
+    force sensor: the seed + 1, so that the two noise sequences are independent)."""
+    seed = scenario.config.simulation.seed
+    try:
+        camera = CameraSensor(
+            plant_features,
+            pixel_noise_std_px=scenario.config.camera.pixel_noise_std_px,
+            seed=seed,
+        )
+    except VampcError as e:
+        raise ConfigError(str(e), file=scenario.path, key="camera.pixel_noise_std_px") from e
+    cfg = scenario.config.force_sensor
+    try:
+        force_sensor = ForceSensor(cfg.rate_Hz, cfg.noise_std_N, cfg.bias_N, seed=seed + 1)
+    except VampcError as e:
+        raise ConfigError(str(e), file=scenario.path, key="force_sensor") from e
+    return camera, force_sensor
+
+
+def _empty_log(scenario: Scenario, controller: str, duration_s: float, tau_max: FloatArray) -> Log:
+    """A log of the run's length whose references (time functions only) are filled in."""
+    sim = scenario.config.simulation
+    n_steps = round(duration_s * sim.plant_rate_Hz) + 1
+    dt = 1.0 / sim.plant_rate_Hz
+    n = scenario.robot.n
+    m = scenario.point_features.dim
+    log = Log(
+        scenario=scenario.name,
+        controller=controller,
+        t_s=cast(FloatArray, np.arange(n_steps) * dt),  # int array * float -> float64
+        q=np.empty((n_steps, n)),
+        dq=np.empty((n_steps, n)),
+        tau_Nm=np.empty((n_steps, n)),
+        tau_cmd_Nm=np.empty((n_steps, n)),
+        force_world_N=np.empty((n_steps, 3)),
+        force_measured_N=np.empty((n_steps, 3)),
+        force_command_N=np.empty(n_steps),
+        force_direction_world=np.asarray(scenario.force_command.direction_world, dtype=float),
+        position_world=np.empty((n_steps, 3)),
+        desired_position_world=np.empty((n_steps, 3)),
+        features_px=np.empty((n_steps, m)),
+        desired_features_px=np.empty((n_steps, m)),
+        reference_features_px=np.empty((n_steps, m)),
+        true_features_px=np.empty((n_steps, m)),
+        phase=np.empty(n_steps, dtype=object),
+        torque_limit_Nm=tau_max,
+        image_lower_px=scenario.image_lower_px,
+        image_upper_px=scenario.image_upper_px,
+    )
+    path, force_cmd = scenario.path_reference, scenario.force_command
+    for i, t in enumerate(log.t_s):
+        log.desired_position_world[i] = path.position(t)
+        log.force_command_N[i] = force_cmd.magnitude_N(t)
+        log.phase[i] = path.phase_name(t)
+    log.desired_features_px[:] = _desired_features(scenario, log)
+    return log
+
+
+def _control(
+    controller: Controller, obs: Observation, n: int, log: Log
+) -> tuple[FloatArray, FloatArray | None]:
+    """One controller call: the torque command (checked) and the reference features s_r.
+
+    Appends the solve time and the controller's events to the log.
+
+    Raises:
+        SimulationError: If the command is not n finite values.
+    """
+    out = controller.step(obs)
+    tau_cmd = np.asarray(out.torque_Nm, dtype=float)
+    if tau_cmd.shape != (n,) or not math.isfinite(float(tau_cmd.sum())):
+        raise SimulationError(
+            f"controller '{controller.name}' returned a non-finite or wrong-shape torque "
+            f"{tau_cmd!r}; expected {n} finite values",
+            time_s=obs.t_s,
+        )
+    if out.solve_ms is not None:
+        log.solve_ms.append(float(out.solve_ms))
+    events = out.info.get("events") if out.info else None
+    if events:
+        log.events.append({"t_s": obs.t_s, **events})
+    return tau_cmd, out.reference_features_px
+
+
+def _log_row(
+    log: Log,
+    i: int,
+    state: PlantState,
+    tau: FloatArray,
+    tau_cmd: FloatArray,
+    f_meas: FloatArray,
+    s_meas: FloatArray,
+    s_ref: FloatArray | None,
+) -> None:
+    """Row i of the log: the state at t_i and what was measured and applied there."""
+    log.q[i] = state.q
+    log.dq[i] = state.dq
+    log.tau_Nm[i] = tau
+    log.tau_cmd_Nm[i] = tau_cmd
+    log.force_world_N[i] = state.contact_force_world_N
+    log.force_measured_N[i] = f_meas
+    log.position_world[i] = state.tool_position_world_m
+    log.features_px[i] = s_meas
+    log.reference_features_px[i] = log.desired_features_px[i] if s_ref is None else s_ref
 
 
 def _desired_features(scenario: Scenario, log: Log) -> FloatArray:
@@ -331,26 +355,24 @@ def _desired_features(scenario: Scenario, log: Log) -> FloatArray:
     return np.array([scenario.desired_features(t) for t in log.t_s])
 
 
-def _true_features(features: Any, robot: Any, log: Log, rotation_ee: FloatArray) -> FloatArray:
+def _true_features(
+    features: PointFeatures, robot: RobotModel, log: Log, rotation_tool: FloatArray
+) -> FloatArray:
     """Noise-free features of every logged state, px, (N, 2k).
 
-    Vectorised over the log for the common case (fixed camera, points on the end effector);
-    any other case evaluates the feature model state by state.
+    One batched evaluation of the feature model from the logged tool poses when the points and
+    the camera ride on the tool frame or are fixed (the shipped scenarios); any other frame is
+    evaluated state by state.
     """
-    camera = features.camera
-    on_ee = not features.in_world and robot.frame_id(features.frame) == robot.ee_frame_id
-    if camera.is_eye_in_hand or not on_ee:
+    ee = robot.ee_frame_id
+    moving = {features.points_frame_id, features.mount_frame_id} - {None}
+    if not moving <= {ee}:
         return np.array([features.features(q) for q in log.q])
-    t_wc = camera.transform_camera_to_world()
-    r_wc, t_c = t_wc[:3, :3], t_wc[:3, 3]
-    p_w = log.position_world[:, None, :] + np.einsum("nij,kj->nki", rotation_ee, features.points)
-    p_c = (p_w - t_c) @ r_wc  # (N, k, 3)
-    intr = camera.intrinsics
-    z = p_c[..., 2]
-    out = np.empty((log.n_steps, 2 * features.n_points))
-    out[:, 0::2] = intr.fx_px * p_c[..., 0] / z + intr.cx_px
-    out[:, 1::2] = intr.fy_px * p_c[..., 1] / z + intr.cy_px
-    return out
+    tool = FrameStates(rotation_tool, log.position_world)
+    points_frame = None if features.points_frame_id is None else tool
+    mount_frame = None if features.mount_frame_id is None else tool
+    values = features.evaluate(points_frame, mount_frame, jacobian=False)
+    return np.broadcast_to(values.pixels_px, log.features_px.shape)
 
 
 def _progress_bar(duration_s: float, enabled: bool) -> Any:

@@ -42,7 +42,7 @@ from vampc.errors import CameraError, RobotModelError
 if TYPE_CHECKING:
     import casadi as cs
 
-    from vampc.model.camera import PointFeatures
+    from vampc.model.features import PointFeatures
     from vampc.model.robot import RobotModel
 
 __all__ = ["WORLD_FRAME", "CasadiPointFeatures", "CasadiRobotModel"]
@@ -462,7 +462,7 @@ def _transform(value: npt.ArrayLike, name: str) -> FloatArray:
 class CasadiPointFeatures:
     """CasADi pixel features of k points seen by a pinhole camera (Eq. 2), ``q -> s``.
 
-    Mirrors :class:`vampc.model.camera.PointFeatures`: the points are fixed in a robot frame (the
+    Mirrors :class:`vampc.model.features.PointFeatures`: the points are fixed in a robot frame (the
     paper's case, seen by a fixed camera) or in the world (``frame="world"``, for an eye-in-hand
     camera); the camera is fixed (``transform_camera_to_world``) or carried by a robot frame
     (``mount_frame`` + ``transform_camera_to_frame``). With the camera pose ``(R, t)`` in the
@@ -557,7 +557,7 @@ class CasadiPointFeatures:
     def from_point_features(
         cls, features: PointFeatures, robot: CasadiRobotModel
     ) -> CasadiPointFeatures:
-        """Mirror a :class:`vampc.model.camera.PointFeatures` (same camera, points and frame).
+        """Mirror a :class:`vampc.model.features.PointFeatures` (same camera, points and frame).
 
         Args:
             features: The Pinocchio-based feature model.

@@ -46,16 +46,16 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from vampc.controllers.mpc.substeps import ForceSubsteps, force_substep_schedule
-from vampc.errors import CameraError, ControllerError
+from vampc.errors import ControllerError
+from vampc.model.features import FrameStates
 
 if TYPE_CHECKING:
     from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
-    from vampc.model.camera import PointFeatures
     from vampc.model.contact import ContactPlane, Environment
+    from vampc.model.features import PointFeatures
     from vampc.model.robot import RobotModel
 
 __all__ = [
-    "BatchedFeatures",
     "Linearisation",
     "PredictionMatrices",
     "Predictor",
@@ -229,162 +229,6 @@ def find_contact_plane(
     return best
 
 
-class BatchedFeatures:
-    """Pixel features and their Jacobian for a stack of robot states (Eq. 2, 5-6), vectorised.
-
-    Same model as :class:`vampc.model.camera.PointFeatures` (whose public description it reads:
-    points, their frame, the camera pose and intrinsics), but evaluated for all predicted states
-    at once from frame placements and Jacobians that the caller already computed in its own
-    Pinocchio pass. This removes one forward-kinematics pass and the per-call Python overhead of
-    ``PointFeatures.features_and_jacobian`` per predicted state (docs/performance.md); the tests
-    check it against ``PointFeatures``.
-
-    For frame F carrying the points ``o_k`` and a camera with pose ``(R_c, t_c)`` (fixed, or
-    carried by the mount frame M)::
-
-        p_k   = t_F + R_F o_k,          J_p,k = J_v,F - [R_F o_k]x J_w,F
-        p_c,k = R_c^T (p_k - t_c),      J_c,k = R_c^T (J_p,k - J_v,c + [p_k - t_c]x J_w,c)
-        u_k   = fx X/Z + cx,  v_k = fy Y/Z + cy,
-        du/dq = fx/Z (J_c,X - X/Z J_c,Z),  dv/dq = fy/Z (J_c,Y - Y/Z J_c,Z)
-
-    Args:
-        features: The feature model to mirror.
-
-    Attributes:
-        points_frame_id: Pinocchio id of the frame carrying the points, or None (world points).
-        mount_frame_id: Pinocchio id of the camera's mount frame, or None (fixed camera).
-    """
-
-    def __init__(self, features: PointFeatures) -> None:
-        robot = features.robot
-        camera = features.camera
-        self.dim = int(features.dim)
-        self._points = np.array(features.points, dtype=np.float64)  # (k, 3) in frame F
-        # One point at the frame origin (the paper's tool tip): no lever arm to rotate.
-        self._single_origin_point = self._points.shape[0] == 1 and not np.any(self._points)
-        self.points_frame_id: int | None = (
-            None if features.in_world else int(robot.frame_id(features.frame))
-        )
-        # ``camera.is_eye_in_hand`` is ``camera.mount_frame is not None``; test it directly so the
-        # frame is narrowed to ``str | int``.
-        mount_frame = camera.mount_frame
-        self.mount_frame_id: int | None = (
-            int(robot.frame_id(mount_frame)) if mount_frame is not None else None
-        )
-        intr = camera.intrinsics
-        self._focal = np.array([intr.fx_px, intr.fy_px])
-        self._focal_col = self._focal[:, None]
-        self._centre = np.array([intr.cx_px, intr.cy_px])
-        self._r_c: FloatArray | None = None
-        self._r_c_t: FloatArray | None = None
-        self._t_c: FloatArray | None = None
-        self._t_fc: FloatArray | None = None
-        if self.mount_frame_id is None:
-            t_wc = camera.transform_camera_to_world()
-            self._r_c = np.array(t_wc[:3, :3])
-            self._r_c_t = np.ascontiguousarray(self._r_c.T)
-            self._t_c = np.array(t_wc[:3, 3])
-        else:
-            self._t_fc = np.array(camera.transform_camera_to_frame)
-
-    def evaluate(
-        self,
-        frame_rotation: FloatArray | None,
-        frame_position: FloatArray | None,
-        frame_jacobian: FloatArray | None,
-        mount_rotation: FloatArray | None = None,
-        mount_position: FloatArray | None = None,
-        mount_jacobian: FloatArray | None = None,
-    ) -> tuple[FloatArray, FloatArray]:
-        """Features and Jacobians of S states.
-
-        Args:
-            frame_rotation: R_F (S, 3, 3) of the points' frame (None for world points).
-            frame_position: t_F (S, 3), m (None for world points).
-            frame_jacobian: Jacobian of F, LOCAL_WORLD_ALIGNED [v; w], (S, 6, n) (None for
-                world points).
-            mount_rotation: R_M (S, 3, 3) of the camera mount (eye-in-hand only).
-            mount_position: t_M (S, 3), m (eye-in-hand only).
-            mount_jacobian: Jacobian of M, (S, 6, n) (eye-in-hand only).
-
-        Returns:
-            ``(s (S, 2k) px, J_s (S, 2k, n) px/rad)`` (new arrays).
-
-        Raises:
-            CameraError: If a point is at or behind the camera.
-        """
-        ref = frame_jacobian if frame_jacobian is not None else mount_jacobian
-        if ref is None:
-            raise CameraError("BatchedFeatures.evaluate needs a frame or a mount Jacobian")
-        n_states, _, n = ref.shape
-        k = self._points.shape[0]
-        # Points in the world (S, k, 3) and their Jacobians (S, k, 3, n).
-        if frame_jacobian is None:
-            p_w = np.broadcast_to(self._points, (n_states, k, 3))
-            jac_p: FloatArray | float = 0.0
-        elif frame_position is None:
-            raise CameraError("BatchedFeatures.evaluate needs the frame position with its Jacobian")
-        elif self._single_origin_point:
-            p_w = frame_position[:, None, :]
-            jac_p = frame_jacobian[:, None, :3, :]
-        else:
-            if frame_rotation is None:
-                raise CameraError(
-                    "BatchedFeatures.evaluate needs the frame rotation with its Jacobian"
-                )
-            arm = np.matmul(self._points, np.swapaxes(frame_rotation, 1, 2))  # (S, k, 3)
-            p_w = frame_position[:, None, :] + arm
-            jac_p = frame_jacobian[:, None, :3, :] - _cross_columns(
-                arm, frame_jacobian[:, None, 3:, :]
-            )
-        if self.mount_frame_id is None:
-            r_c_fixed, r_c_fixed_t, t_c_fixed = self._r_c, self._r_c_t, self._t_c
-            if r_c_fixed is None or r_c_fixed_t is None or t_c_fixed is None:
-                # Set in __init__ whenever there is no mount frame.
-                raise RuntimeError("BatchedFeatures: fixed camera pose missing (internal error)")
-            p_c = (p_w - t_c_fixed) @ r_c_fixed  # (S, k, 3)
-            jac_c = np.matmul(r_c_fixed_t, jac_p)  # (S, k, 3, n)
-        else:
-            t_fc = self._t_fc
-            if t_fc is None:
-                # Set in __init__ whenever there is a mount frame.
-                raise RuntimeError("BatchedFeatures: camera-in-mount pose missing (internal error)")
-            if mount_rotation is None or mount_position is None or mount_jacobian is None:
-                raise CameraError(
-                    "BatchedFeatures.evaluate needs the mount rotation, position and Jacobian "
-                    "for an eye-in-hand camera"
-                )
-            arm_c = mount_rotation @ t_fc[:3, 3]  # (S, 3)
-            r_c = mount_rotation @ t_fc[:3, :3]  # (S, 3, 3)
-            t_c = mount_position + arm_c
-            rel_w = p_w - t_c[:, None, :]
-            p_c = np.matmul(rel_w, r_c)
-            jac_wc = mount_jacobian[:, None, 3:, :]  # (S, 1, 3, n)
-            jac_vc = mount_jacobian[:, None, :3, :] - _cross_columns(arm_c[:, None, :], jac_wc)
-            rel = jac_p - jac_vc + _cross_columns(rel_w, jac_wc)
-            jac_c = np.matmul(np.swapaxes(r_c, 1, 2)[:, None], rel)
-        z = p_c[..., 2]
-        if not (z > 0.0).all():
-            raise CameraError(
-                "a predicted feature point lies at or behind the camera (depth <= 0)",
-                depths_m=np.array(z),
-            )
-        inv_z = 1.0 / z  # (S, k)
-        xy = p_c[..., :2] * inv_z[..., None]  # normalised coordinates (S, k, 2)
-        pixels = self._focal * xy + self._centre
-        # d(u, v)/dq = f/Z (J_c,xy - xy J_c,z), (S, k, 2, n)
-        jac = jac_c[:, :, :2, :] - xy[..., None] * jac_c[:, :, 2:3, :]
-        jac *= self._focal_col * inv_z[..., None, None]
-        return pixels.reshape(n_states, 2 * k), jac.reshape(n_states, 2 * k, n)
-
-
-def _cross_columns(a: FloatArray, b: FloatArray) -> FloatArray:
-    """``a x b_j`` for each column j: a (..., 3), b (..., 3, n) -> (..., 3, n) (broadcasting)."""
-    a0, a1, a2 = a[..., 0, None], a[..., 1, None], a[..., 2, None]
-    b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-2)
-
-
 class Predictor:
     """Evaluates the condensed prediction (Eq. 23) and its linearisation in U.
 
@@ -442,7 +286,6 @@ class Predictor:
         self.matrices = PredictionMatrices.build(
             n, n_p, n_c, programme.prediction_dt_s, self.substeps
         )
-        self._batched = BatchedFeatures(features)
 
         self._model = robot.model
         self._data = robot.model.createData()
@@ -473,8 +316,8 @@ class Predictor:
         self._sub_jac = np.zeros((n_sub, 6, n))
         self._sub_pos = np.zeros((n_sub, 3))
         self._sub_jp_d = np.zeros((n_sub, n))
-        fid = self._batched.points_frame_id
-        mid = self._batched.mount_frame_id
+        fid = features.points_frame_id
+        mid = features.mount_frame_id
         # Extra frames (beyond the end effector) whose placement and Jacobian the features need.
         self._points_on_ee = fid == self._ee_fid
         self._f_fid = None if fid is None or self._points_on_ee else fid
@@ -486,6 +329,10 @@ class Predictor:
         self._m_pos = np.zeros((s, 3))
         self._m_jac = np.zeros((s, 6, n))
         self._world_points = fid is None
+        # The kinematics of the points' frame (when not the end effector) and of the camera mount
+        # at the predicted states, for the feature model: views of the buffers above.
+        self._f_states = FrameStates(self._f_rot, self._f_pos, self._f_jac)
+        self._m_states = None if mid is None else FrameStates(self._m_rot, self._m_pos, self._m_jac)
 
     @staticmethod
     def _contact_model(robot: RobotModel) -> tuple[pin.Model, pin.Data]:
@@ -619,14 +466,14 @@ class Predictor:
 
         # Features: s_i = s0 + sigma(q_i) - sigma(q0) (docs/mpc.md), ds_i/dU = J_s(q_i) S_q,i.
         if self._world_points:
-            frames: tuple[FloatArray | None, ...] = (None, None, None)
+            points_frame = None
         elif self._points_on_ee:
-            frames = (ee_rot, ee_pos, ee_jac)
+            points_frame = FrameStates(ee_rot, ee_pos, ee_jac)
         else:
-            frames = (self._f_rot, self._f_pos, self._f_jac)
-        if self._m_fid is not None:
-            frames = (*frames, self._m_rot, self._m_pos, self._m_jac)
-        sigma, js = self._batched.evaluate(*frames)
+            points_frame = self._f_states
+        values = self.features.evaluate(points_frame, self._m_states)  # Eq. 2, 5-6
+        sigma, js = values.pixels_px, values.jacobian_px_per_rad
+        assert js is not None
         out.s[0] = self._s0
         np.add(sigma[1:], self._s0 - sigma[0], out=out.s[1:])
         np.matmul(js, mats.q_from_u, out=out.ds_du)  # row 0: S_q,0 = 0
