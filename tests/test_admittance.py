@@ -13,8 +13,12 @@ from paper_case import paper_camera
 from vampc.controllers.admittance import (
     AdmittanceParams,
     VisualAdmittance,
+    admittance_drive,
     admittance_matrices,
+    first_order_admittance_step,
+    ifcl_virtual_force_N,
     normal_force_N,
+    second_order_admittance_step,
     translation_image_map,
 )
 from vampc.controllers.base import ControllerContext, Observation
@@ -203,6 +207,33 @@ def test_translation_image_map_against_finite_differences(ctx: ControllerContext
     np.testing.assert_allclose(image_map @ np.array([1e-3, 0.0, 0.0]), [0.5, 0.0], atol=1e-9)
     mats = admittance_matrices(robot, features, Q_P1, AdmittanceParams())
     np.testing.assert_allclose(mats.pz_m_per_px @ image_map, np.diag([1.0, 1.0, 0.0]), atol=1e-9)
+
+
+@pytest.mark.parametrize("mass_kg", [0.0, 2.0])
+def test_update_is_the_equation_functions(ctx: ControllerContext, mass_kg: float) -> None:
+    """update() = Eq. 19, then Eq. 12-15 (the drive), then Eq. 16 (or 14), step by step."""
+    params = AdmittanceParams(stiffness_N_per_m=0.0, mass_kg=mass_kg)
+    adm = VisualAdmittance(ctx, params)
+    image_map = translation_image_map(ctx.features.jacobian(Q_P1), ctx.robot.ee_jacobian(Q_P1))
+    offset, rate, integral, previous = np.zeros(2), np.zeros(2), 0.0, None
+    for k, force in enumerate((0.0, 1.0, 3.0, 6.0, 8.0)):
+        error = 10.0 - force
+        integral += DT_S * error
+        last = error if previous is None else previous
+        virtual = ifcl_virtual_force_N(error, last, integral, DT_S, params)
+        previous = error
+        drive = admittance_drive(image_map, DIRECTION_X, virtual)
+        if mass_kg == 0.0:
+            offset = first_order_admittance_step(offset, drive, DT_S, params)
+        else:
+            offset, rate = second_order_admittance_step(offset, rate, drive, DT_S, params)
+        got = adm.update(make_obs(ctx, Q_P1, (force, 0.0, 0.0), 10.0, t_s=k * DT_S), DT_S)
+        np.testing.assert_array_equal(got, offset)
+        assert adm.virtual_force_N == virtual
+    # Eq. 19 by hand: F_v = K_d e_dot + K_p e + K_i int e.
+    assert ifcl_virtual_force_N(2.0, 3.0, 0.5, 0.1, params) == pytest.approx(
+        params.kd_s * (2.0 - 3.0) / 0.1 + params.kp * 2.0 + params.ki_per_s * 0.5
+    )
 
 
 def test_literal_reading_is_hopelessly_slow(ctx: ControllerContext) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -220,6 +221,36 @@ def test_point_helpers_at_zero_offset(ur5: RobotModel) -> None:
     )
 
 
+@pytest.mark.parametrize("name", ["two_link", "ur5"])
+def test_unchecked_paths_are_the_checked_methods(name: str, request: pytest.FixtureRequest) -> None:
+    """The loop's *_unchecked calls (plant, torque generator) give the public methods' values."""
+    robot: RobotModel = request.getfixturevalue(name)
+    rng = np.random.default_rng(7)
+    for q, dq in random_states(rng, robot, 3):
+        ddq, tau = rng.uniform(-3.0, 3.0, robot.n), rng.uniform(-5.0, 5.0, robot.n)
+        f_ee = rng.uniform(-10.0, 10.0, 3)
+        for f in (None, f_ee):
+            np.testing.assert_array_equal(
+                robot.forward_dynamics_unchecked(q, dq, tau, f),
+                robot.forward_dynamics(list(q), list(dq), list(tau), f),
+            )
+            np.testing.assert_array_equal(
+                robot.inverse_dynamics_unchecked(q, dq, ddq, f),
+                robot.inverse_dynamics(list(q), list(dq), list(ddq), f),
+            )
+        rotation, position, velocity = robot.ee_pose_velocity(q, dq)
+        unchecked = robot.ee_pose_velocity_unchecked(q, dq)
+        for a, b in zip(unchecked, (rotation, position, velocity), strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_allclose(rotation, robot.frame_placement(q, robot.ee_frame)[0], atol=1e-9)
+        np.testing.assert_allclose(position, robot.ee_position(q), atol=1e-12)
+        np.testing.assert_allclose(velocity, robot.ee_jacobian(q) @ dq, atol=1e-12)
+    with pytest.raises(RobotModelError, match=r"dq must have shape"):
+        robot.ee_pose_velocity(np.zeros(robot.n), np.zeros(robot.n + 1))
+    with pytest.raises(RobotModelError, match=r"f_ee must have shape \(3,\)"):
+        robot.inverse_dynamics(np.zeros(robot.n), np.zeros(robot.n), np.zeros(robot.n), [0.0])
+
+
 # ---------------------------------------------------------------- limits
 
 
@@ -277,6 +308,9 @@ def test_example_robot_data_urdf() -> None:
     urdf, package_dirs = example_robot_data_urdf("ur5")
     assert urdf.is_file() and urdf.name == "ur5_robot.urdf"
     assert (Path(package_dirs[0]) / "example-robot-data" / "robots").is_dir()
+    # The file is one the example-robot-data distribution itself installed.
+    installed = metadata.distribution("example-robot-data").files or []
+    assert any(Path(str(f.locate())).resolve() == urdf.resolve() for f in installed)
 
 
 def test_locked_joints(panda: RobotModel) -> None:

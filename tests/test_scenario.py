@@ -144,6 +144,28 @@ def test_ur5_desired_features_are_the_tool_at_the_desired_pose(ur5_scenario: Sce
     np.testing.assert_allclose(s.desired_features(0.0), pixels.reshape(-1), atol=1e-9)
 
 
+def _rotation(axis: int, angle: float) -> np.ndarray:
+    """Elementary rotation about world axis 0, 1 or 2 (x, y, z)."""
+    c, s = np.cos(angle), np.sin(angle)
+    i, j = [k for k in range(3) if k != axis]
+    out = np.eye(3)
+    out[i, i], out[i, j], out[j, i], out[j, j] = c, -s, s, c
+    return out if axis != 1 else out.T  # Ry: [[c, 0, s], [0, 1, 0], [-s, 0, c]]
+
+
+def test_rpy_is_the_urdf_convention(ur5_scenario: Scenario, write_scenario) -> None:
+    """rpy_rad (camera, trajectory) is URDF roll-pitch-yaw: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    roll = -2.214297435588181  # ur5_table.yaml: the camera looks 37 deg downwards
+    np.testing.assert_allclose(
+        ur5_scenario.camera.transform_camera_to_world()[:3, :3], _rotation(0, roll), atol=1e-15
+    )
+    rpy = (0.3, -0.2, 1.1)
+    scenario = load_scenario(write_scenario({"trajectory.rpy_rad": list(rpy)}))
+    expected = _rotation(2, rpy[2]) @ _rotation(1, rpy[1]) @ _rotation(0, rpy[0])
+    rotation = scenario.path_reference.rotation_frame_to_world
+    np.testing.assert_allclose(rotation, expected, atol=1e-15)
+
+
 def test_relative_urdf_path_is_relative_to_the_scenario_file(
     write_scenario, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

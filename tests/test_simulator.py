@@ -23,6 +23,7 @@ from vampc.controllers.base import (
 from vampc.errors import ConfigError, ControllerError, SimulationError, VampcError
 from vampc.scenario.load import Scenario, load_scenario
 from vampc.sim.loop import Log, build_controller, controller_context, simulate
+from vampc.sim.plant import PinocchioPlant
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TWO_LINK_URDF = REPO_ROOT / "robots" / "two_link" / "two_link.urdf"
@@ -461,3 +462,15 @@ def test_build_controller_bad_parameter_value_names_the_dotted_key(
     with pytest.raises(ConfigError, match=r"must be >= 0") as e:
         build_controller(paper_scenario, "ibvs", {"kp_per_s2": -1.0})
     assert e.value.key == "controller.params.ibvs.kp_per_s2"
+
+
+def test_log_follows_the_pinocchio_plant(ibvs_log: Log, paper_scenario: Scenario) -> None:
+    """The loop's plant step is PinocchioPlant.step under the logged (saturated) torque."""
+    plant = PinocchioPlant(paper_scenario.build_robot(), paper_scenario.environment)
+    state = plant.reset(ibvs_log.q[0], ibvs_log.dq[0])
+    for i in range(50):
+        np.testing.assert_array_equal(state.q, ibvs_log.q[i])
+        np.testing.assert_array_equal(state.dq, ibvs_log.dq[i])
+        np.testing.assert_array_equal(state.tool_position_world_m, ibvs_log.position_world[i])
+        np.testing.assert_array_equal(state.contact_force_world_N, ibvs_log.force_world_N[i])
+        state = plant.step(ibvs_log.tau_Nm[i], 1e-3)

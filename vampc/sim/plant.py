@@ -119,6 +119,7 @@ class PinocchioPlant(Plant):
         self.robot = robot
         self.environment = environment
         self.n = int(robot.n)
+        self._free_space = environment.is_empty
         self._zero3 = np.zeros(3)
         self._state: PlantState | None = None
 
@@ -135,10 +136,12 @@ class PinocchioPlant(Plant):
         return self._state
 
     def step(self, tau_Nm: FloatArray, dt_s: float) -> PlantState:
-        state = self.state
+        state = self._state
+        if state is None:
+            raise SimulationError("PinocchioPlant: call reset() before step()")
         q, dq = state.q, state.dq
         # Eq. 1 with the contact force of the current state (no Jacobian term in free space).
-        f_ee = None if self.environment.is_empty else state.contact_force_world_N
+        f_ee = None if self._free_space else state.contact_force_world_N
         ddq = self.robot.forward_dynamics_unchecked(q, dq, tau_Nm, f_ee)
         # Semi-implicit (symplectic) Euler.
         dq = dq + dt_s * ddq
@@ -149,8 +152,10 @@ class PinocchioPlant(Plant):
     def _observe(self, q: FloatArray, dq: FloatArray) -> PlantState:
         """Tool pose and contact force at ``(q, dq)`` (one kinematics pass)."""
         rotation, position, velocity = self.robot.ee_pose_velocity_unchecked(q, dq)
-        env = self.environment
-        force = self._zero3 if env.is_empty else env.force_on_environment(position, velocity)
+        if self._free_space:
+            force = self._zero3
+        else:
+            force = self.environment.force_on_environment(position, velocity)
         return PlantState(q, dq, position, rotation, force)
 
     def _initial(self, value: ArrayLike, name: str) -> FloatArray:

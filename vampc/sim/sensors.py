@@ -202,6 +202,9 @@ class CameraSensor:
         features: The feature model.
         pixel_noise_std_px: The noise standard deviation, px.
         seed: The seed.
+        features_px: Pixels of the last frame (held), px, shape (2k,) (zeros before the first
+            frame); replaced, never modified, by a new frame.
+        frame_time_s: Time of the last frame, s (-inf before the first one).
 
     Raises:
         CameraError: If the noise is negative or not a finite number.
@@ -226,22 +229,12 @@ class CameraSensor:
         """Time between two frames, s."""
         return self._period_s
 
-    @property
-    def frame_time_s(self) -> float:
-        """Time of the last frame, s (-inf before the first one)."""
-        return self._frame_time_s
-
-    @property
-    def features_px(self) -> FloatArray:
-        """Pixels of the last frame (held), px, shape (2k,) (zeros before the first frame)."""
-        return self._pixels
-
     def reset(self) -> None:
         """Forget the held frame and restore the initial noise generator state."""
         self._rng.bit_generator.state = self._initial_rng_state
         self._next_index = 0
-        self._frame_time_s = -math.inf
-        self._pixels: FloatArray = np.zeros(self.features.dim)
+        self.frame_time_s = -math.inf
+        self.features_px: FloatArray = np.zeros(self.features.dim)
 
     def noisy(self, pixels: npt.ArrayLike) -> FloatArray:
         """``pixels`` plus the sensor's seeded noise (a new array; no noise: a plain copy).
@@ -271,7 +264,7 @@ class CameraSensor:
         if t_s + _FRAME_TIME_EPS_S < self._next_index * self._period_s:
             return False
         s_true = self.features.features(q)
-        self._pixels = self.noisy(s_true) if self.pixel_noise_std_px > 0 else s_true
-        self._frame_time_s = t_s
+        self.features_px = self.noisy(s_true) if self.pixel_noise_std_px > 0 else s_true
+        self.frame_time_s = t_s
         self._next_index += 1
         return True

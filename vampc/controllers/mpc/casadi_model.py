@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
 
 from vampc.errors import CameraError, RobotModelError
 
@@ -75,22 +76,6 @@ def _rotation_about_axis(axis: FloatArray, angle_rad: float) -> FloatArray:
     return np.eye(3) + s * k + (1.0 - c) * (k @ k)
 
 
-def _rpy_to_matrix(rpy: FloatArray) -> FloatArray:
-    """URDF roll-pitch-yaw to a rotation matrix, ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
-    r, p, y = rpy
-    rx = _rotation_about_axis(np.array([1.0, 0.0, 0.0]), r)
-    ry = _rotation_about_axis(np.array([0.0, 1.0, 0.0]), p)
-    rz = _rotation_about_axis(np.array([0.0, 0.0, 1.0]), y)
-    return rz @ ry @ rx
-
-
-def _matrix_to_rpy(rotation: FloatArray) -> FloatArray:
-    """Inverse of :func:`_rpy_to_matrix` (pitch in [-pi/2, pi/2])."""
-    import pinocchio as pin
-
-    return np.array(pin.rpy.matrixToRpy(rotation), dtype=np.float64)
-
-
 def _floats(text: str | None, default: Sequence[float]) -> FloatArray:
     if text is None:
         return np.array(default, dtype=np.float64)
@@ -126,7 +111,7 @@ def _lock_joints(root: ET.Element, locked_q: Mapping[str, float], source: Path) 
         axis_el = joint.find("axis")
         axis = _floats(None if axis_el is None else axis_el.get("xyz"), (1.0, 0.0, 0.0))
         axis = axis / np.linalg.norm(axis)
-        rotation = _rpy_to_matrix(rpy)
+        rotation = pin.rpy.rpyToMatrix(rpy)  # URDF: R = Rz(yaw) Ry(pitch) Rx(roll)
         if kind == "prismatic":
             xyz = xyz + rotation @ (q * axis)
         else:
@@ -134,7 +119,7 @@ def _lock_joints(root: ET.Element, locked_q: Mapping[str, float], source: Path) 
         if origin is None:
             origin = ET.SubElement(joint, "origin")
         origin.set("xyz", " ".join(repr(float(v)) for v in xyz))
-        origin.set("rpy", " ".join(repr(float(v)) for v in _matrix_to_rpy(rotation)))
+        origin.set("rpy", " ".join(repr(float(v)) for v in pin.rpy.matrixToRpy(rotation)))
         joint.set("type", "fixed")
 
 
@@ -185,8 +170,6 @@ class CasadiRobotModel:
         active_joints: Sequence[str] | None = None,
         locked_q: Mapping[str, float] | None = None,
     ) -> None:
-        import pinocchio as pin
-
         cs_ = _casadi()
         path = Path(urdf_path)
         if not path.is_file():
