@@ -169,12 +169,10 @@ class PointFeatures:
             )
         self._data = self._model.createData()
         self._zeros = np.zeros(self.n)
-        self._points_fid: int | None = (
-            None if _is_world(frame) else self._resolve_frame(frame, "frame")
-        )
+        self._points_fid: int | None = None if _is_world(frame) else self._resolve_frame(frame)
         mount_frame = camera.mount_frame
         self._mount_fid: int | None = (
-            None if mount_frame is None else self._resolve_frame(mount_frame, "camera mount_frame")
+            None if mount_frame is None else self._resolve_frame(mount_frame)
         )
         # One point at the frame origin (the paper's tool tip): no lever arm to rotate.
         self._single_origin_point = self._points.shape[0] == 1 and not np.any(self._points)
@@ -256,7 +254,7 @@ class PointFeatures:
 
         Raises:
             CameraError: If a point is at or behind the camera (depth <= 0; the error's
-                ``depths_m`` holds all depths, shape (S, k)).
+                ``depths_m`` holds all depths, flattened state by state, shape (S k,)).
         """
         jacobian = jacobian or drift
         cam = self._camera_points(points_frame, mount_frame, jacobian, drift)
@@ -378,7 +376,7 @@ class PointFeatures:
 
     # -- internals ---------------------------------------------------------------------------
 
-    def _resolve_frame(self, frame: str | int, what: str) -> int:
+    def _resolve_frame(self, frame: str | int) -> int:
         """Frame id via ``robot.frame_id`` (which raises RobotModelError listing the frames)."""
         return int(self.robot.frame_id(frame))
 
