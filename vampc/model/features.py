@@ -81,13 +81,10 @@ class FeatureValues(NamedTuple):
     drift_px_s2: FloatArray | None
 
 
-class _CameraPoints(NamedTuple):
-    """Points in the camera frame and their time derivatives (the ``cT_e J`` part of Eq. 5)."""
-
-    points: FloatArray  # (S, k, 3): p_c
-    jacobian: FloatArray | None  # (S, k, 3, n): d p_c / dq
-    velocity: FloatArray | None  # (S, k, 3): p_c_dot
-    acceleration: FloatArray | None  # (S, k, 3): p_c_ddot at ddq = 0
+#: Points in the camera frame and their time derivatives (the ``cT_e J`` part of Eq. 5):
+#: ``p_c`` (S, k, 3), ``d p_c / dq`` (S, k, 3, n), ``p_c_dot`` (S, k, 3) and ``p_c_ddot`` at
+#: ``ddq = 0`` (S, k, 3); None where not computed. A plain tuple: built on the MPC's hot path.
+_CameraPoints = tuple[FloatArray, FloatArray | None, FloatArray | None, FloatArray | None]
 
 
 class PointFeatures:
@@ -278,7 +275,7 @@ class PointFeatures:
         check visibility themselves.
         """
         frames = self._frame_states(self._joint_vector(q, "q"), None, jacobian=False)
-        return self._camera_points(*frames, False, False).points[0, :, 2].copy()
+        return self._camera_points(*frames, False, False)[0][0, :, 2].copy()
 
     def jacobian(self, q: ArrayLike) -> FloatArray:
         """The feature Jacobian ``J_s = ds/dq`` (Eq. 5-6), px/rad, shape (2k, n)."""
@@ -508,7 +505,7 @@ class PointFeatures:
             )
             vel_c = np.matmul(e, r_c)
             acc_c = np.matmul(rel_a, r_c)
-        return _CameraPoints(p_c, jac_c, vel_c, acc_c)
+        return p_c, jac_c, vel_c, acc_c
 
     def _fixed_camera_points(
         self,
@@ -526,42 +523,35 @@ class PointFeatures:
             p_c = p_c[None]
             k, n = self.n_points, self.n
             zeros = np.zeros((1, k, 3))
-            return _CameraPoints(p_c, np.zeros((1, k, 3, n)), zeros, zeros)
+            return p_c, np.zeros((1, k, 3, n)), zeros, zeros
         jac_c = None if jac_p is None else np.matmul(self._r_c_t, jac_p)  # (S, k, 3, n)
         vel_c = None if vel_p is None else vel_p @ self._r_c
         acc_c = None if acc_p is None else acc_p @ self._r_c
-        return _CameraPoints(p_c, jac_c, vel_c, acc_c)
+        return p_c, jac_c, vel_c, acc_c
 
     def _project(self, cam: _CameraPoints) -> FeatureValues:
         """Eq. 2 and its first and second derivatives applied to the camera-frame points."""
-        p_c = cam.points
+        p_c, jac_c, vel, acc = cam
         n_states, k, _ = p_c.shape
-        z = p_c[..., 2]
+        p_xy, z = p_c[..., :2], p_c[..., 2:3]  # (S, k, 2), (S, k, 1)
         if not (z > 0.0).all():
             check_depths(z.reshape(-1))  # raises, naming the depths
-        # Eq. 2: u = fx X/Z + cx, v = fy Y/Z + cy.
-        pixels = self._focal * p_c[..., :2] / z[..., None] + self._centre
+        # Eq. 2: normalised coordinates x = X/Z, y = Y/Z; u = fx x + cx, v = fy y + cy.
+        inv_z = 1.0 / z  # (S, k, 1)
+        xy = p_xy * inv_z  # (S, k, 2)
+        pixels = self._focal * xy + self._centre
         jac = drift = None
-        if cam.jacobian is not None:
-            inv_z = 1.0 / z  # (S, k)
-            xy = p_c[..., :2] * inv_z[..., None]  # normalised coordinates (S, k, 2)
+        if jac_c is not None:
             # Eq. 5-6: J_s = dpi/dp_c dp_c/dq, dpi/dp_c v = f/Z (v_xy - xy v_z).
-            jac_c = cam.jacobian
             jac = jac_c[..., :2, :] - xy[..., None] * jac_c[..., 2:3, :]
-            jac *= self._focal_col * inv_z[..., None, None]
+            jac *= self._focal_col * inv_z[..., None]
             jac = jac.reshape(n_states, 2 * k, self.n)
-            if cam.velocity is not None and cam.acceleration is not None:
+            if vel is not None and acc is not None:
                 # Eq. 8 as the second derivative of Eq. 2: dpi/dp_c p_c_ddot + terms quadratic
                 # in p_c_dot.
-                vel, acc = cam.velocity, cam.acceleration
-                z_dot = vel[..., 2]
-                second = (acc[..., :2] - xy * acc[..., 2:3]) * (self._focal * inv_z[..., None])
-                second += (
-                    2.0
-                    * self._focal
-                    * (z_dot / z**3)[..., None]
-                    * (p_c[..., :2] * z_dot[..., None] - vel[..., :2] * z[..., None])
-                )
+                z_dot = vel[..., 2:3]
+                second = (acc[..., :2] - xy * acc[..., 2:3]) * (self._focal * inv_z)
+                second += 2.0 * self._focal * (z_dot / z**3) * (p_xy * z_dot - vel[..., :2] * z)
                 drift = second.reshape(n_states, 2 * k)
         return FeatureValues(pixels.reshape(n_states, 2 * k), jac, drift)
 
