@@ -52,8 +52,12 @@ def _nonnegative(value: float, name: str) -> float:
     return x
 
 
-def _xyz(v: npt.ArrayLike, name: str) -> list[float]:
-    """Return the three components of a 3-vector as Python floats (hot path, no validation copy)."""
+def xyz(v: npt.ArrayLike, name: str) -> list[float]:
+    """The three components of a 3-vector as Python floats (hot path, no validation copy).
+
+    Raises:
+        ContactError: If ``v`` does not have shape (3,).
+    """
     if type(v) is np.ndarray and v.shape == (3,):
         return v.tolist()
     arr = np.asarray(v, dtype=np.float64)
@@ -122,7 +126,7 @@ class ContactPlane:
             ContactError: If ``p_world`` does not have shape (3,).
         """
         nx, ny, nz, offset, _, _ = self._coeffs
-        x, y, z = _xyz(p_world, "p_world")
+        x, y, z = xyz(p_world, "p_world")
         return offset - (nx * x + ny * y + nz * z)
 
     def penetration_rate_m_s(self, v_world: npt.ArrayLike) -> float:
@@ -138,7 +142,7 @@ class ContactPlane:
             ContactError: If ``v_world`` does not have shape (3,).
         """
         nx, ny, nz, _, _, _ = self._coeffs
-        vx, vy, vz = _xyz(v_world, "v_world")
+        vx, vy, vz = xyz(v_world, "v_world")
         return -(nx * vx + ny * vy + nz * vz)
 
     def normal_force_N(self, p_world: npt.ArrayLike, v_world: npt.ArrayLike) -> float:
@@ -158,11 +162,11 @@ class ContactPlane:
             ContactError: If an argument does not have shape (3,).
         """
         nx, ny, nz, offset, stiffness, damping = self._coeffs
-        x, y, z = _xyz(p_world, "p_world")
+        x, y, z = xyz(p_world, "p_world")
         d = offset - (nx * x + ny * y + nz * z)
         if d <= 0.0:
             return 0.0
-        vx, vy, vz = _xyz(v_world, "v_world")
+        vx, vy, vz = xyz(v_world, "v_world")
         f = stiffness * d - damping * (nx * vx + ny * vy + nz * vz)
         return f if f > 0.0 else 0.0
 
@@ -236,8 +240,8 @@ class Environment:
         Raises:
             ContactError: If an argument does not have shape (3,).
         """
-        x, y, z = _xyz(p_world, "p_world")
-        vx, vy, vz = _xyz(v_world, "v_world")
+        x, y, z = xyz(p_world, "p_world")
+        vx, vy, vz = xyz(v_world, "v_world")
         fx = fy = fz = 0.0
         for nx, ny, nz, offset, stiffness, damping in self._coeffs:
             d = offset - (nx * x + ny * y + nz * z)
@@ -263,8 +267,8 @@ class Environment:
         Raises:
             ContactError: If an argument does not have shape (3,).
         """
-        x, y, z = _xyz(p_world, "p_world")
-        vx, vy, vz = _xyz(v_world, "v_world")
+        x, y, z = xyz(p_world, "p_world")
+        vx, vy, vz = xyz(v_world, "v_world")
         out = []
         for nx, ny, nz, offset, stiffness, damping in self._coeffs:
             d = offset - (nx * x + ny * y + nz * z)
@@ -284,7 +288,7 @@ class Environment:
         Raises:
             ContactError: If ``p_world`` does not have shape (3,).
         """
-        x, y, z = _xyz(p_world, "p_world")
+        x, y, z = xyz(p_world, "p_world")
         return np.array(
             [offset - (nx * x + ny * y + nz * z) for nx, ny, nz, offset, _, _ in self._coeffs],
             dtype=np.float64,

@@ -19,6 +19,7 @@ import numpy.typing as npt
 
 from vampc._validation import finite_float, vector3
 from vampc.errors import CameraError, ContactError
+from vampc.model.contact import xyz
 
 if TYPE_CHECKING:
     from vampc.model.features import PointFeatures
@@ -34,27 +35,12 @@ _SAMPLE_EPS = 1e-6
 _FRAME_TIME_EPS_S = 1e-9
 
 
-def _vector3(value: npt.ArrayLike, name: str) -> FloatArray:
-    """Convert a configuration value to a finite, read-only float64 array of shape (3,)."""
-    return vector3(value, name, ContactError)
-
-
 def _nonnegative(value: float, name: str) -> float:
     """Convert a configuration value to a finite float >= 0."""
     x = finite_float(value, name, ContactError)
     if x < 0.0:
         raise ContactError(f"{name} must be finite and >= 0, got {value!r}")
     return x
-
-
-def _xyz(v: npt.ArrayLike, name: str) -> list[float]:
-    """Return the three components of a 3-vector as Python floats (hot path, no validation copy)."""
-    if type(v) is np.ndarray and v.shape == (3,):
-        return v.tolist()
-    arr = np.asarray(v, dtype=np.float64)
-    if arr.shape != (3,):
-        raise ContactError(f"{name} must have shape (3,), got shape {arr.shape}")
-    return arr.tolist()
 
 
 class ForceSensor:
@@ -108,7 +94,7 @@ class ForceSensor:
             raise ContactError(f"ForceSensor rate_Hz must be finite and > 0, got {rate_Hz!r}")
         self._rate = rate
         self._noise_std = _nonnegative(noise_std_N, "ForceSensor noise_std_N")
-        self._bias = _vector3(bias_N, "ForceSensor bias_N")
+        self._bias = vector3(bias_N, "ForceSensor bias_N", ContactError)
         self._bias_xyz = tuple(self._bias.tolist())
         self._seed = seed
         self._rng = np.random.default_rng(seed)
@@ -170,7 +156,7 @@ class ForceSensor:
         last = self._last
         if last is not None and index < self._next_index:
             return last
-        fx, fy, fz = _xyz(force_world, "force_world")
+        fx, fy, fz = xyz(force_world, "force_world")
         bx, by, bz = self._bias_xyz
         if self._noise_std > 0.0:
             nx, ny, nz = self._rng.normal(0.0, self._noise_std, 3).tolist()
