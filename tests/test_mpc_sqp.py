@@ -24,8 +24,8 @@ from vampc.controllers.mpc.qp import ProxQPSolver, QPProblem, SoftQP
 from vampc.controllers.mpc.sqp import SQPSolver
 from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.errors import ConfigError, ControllerError, SolverError
-from vampc.model.camera import PointFeatures
 from vampc.model.contact import ContactPlane, Environment
+from vampc.model.features import PointFeatures
 from vampc.model.robot import RobotModel
 
 #: The proposed controller's programme with the torque rows at the limits themselves (m_T = 0).

@@ -23,8 +23,8 @@ from vampc.errors import ConfigError, ControllerError
 from vampc.params import config_error
 
 if TYPE_CHECKING:
-    from vampc.model.camera import PointFeatures
     from vampc.model.contact import Environment
+    from vampc.model.features import PointFeatures
     from vampc.model.references import DesiredPath, ForceCommand
     from vampc.model.robot import RobotModel
 

@@ -36,13 +36,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
 
 from vampc.errors import CameraError, RobotModelError
 
 if TYPE_CHECKING:
     import casadi as cs
 
-    from vampc.model.camera import PointFeatures
+    from vampc.model.features import PointFeatures
     from vampc.model.robot import RobotModel
 
 __all__ = ["WORLD_FRAME", "CasadiPointFeatures", "CasadiRobotModel"]
@@ -73,22 +74,6 @@ def _rotation_about_axis(axis: FloatArray, angle_rad: float) -> FloatArray:
     c, s = math.cos(angle_rad), math.sin(angle_rad)
     k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     return np.eye(3) + s * k + (1.0 - c) * (k @ k)
-
-
-def _rpy_to_matrix(rpy: FloatArray) -> FloatArray:
-    """URDF roll-pitch-yaw to a rotation matrix, ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
-    r, p, y = rpy
-    rx = _rotation_about_axis(np.array([1.0, 0.0, 0.0]), r)
-    ry = _rotation_about_axis(np.array([0.0, 1.0, 0.0]), p)
-    rz = _rotation_about_axis(np.array([0.0, 0.0, 1.0]), y)
-    return rz @ ry @ rx
-
-
-def _matrix_to_rpy(rotation: FloatArray) -> FloatArray:
-    """Inverse of :func:`_rpy_to_matrix` (pitch in [-pi/2, pi/2])."""
-    import pinocchio as pin
-
-    return np.array(pin.rpy.matrixToRpy(rotation), dtype=np.float64)
 
 
 def _floats(text: str | None, default: Sequence[float]) -> FloatArray:
@@ -126,7 +111,7 @@ def _lock_joints(root: ET.Element, locked_q: Mapping[str, float], source: Path) 
         axis_el = joint.find("axis")
         axis = _floats(None if axis_el is None else axis_el.get("xyz"), (1.0, 0.0, 0.0))
         axis = axis / np.linalg.norm(axis)
-        rotation = _rpy_to_matrix(rpy)
+        rotation = pin.rpy.rpyToMatrix(rpy)  # URDF: R = Rz(yaw) Ry(pitch) Rx(roll)
         if kind == "prismatic":
             xyz = xyz + rotation @ (q * axis)
         else:
@@ -134,7 +119,7 @@ def _lock_joints(root: ET.Element, locked_q: Mapping[str, float], source: Path) 
         if origin is None:
             origin = ET.SubElement(joint, "origin")
         origin.set("xyz", " ".join(repr(float(v)) for v in xyz))
-        origin.set("rpy", " ".join(repr(float(v)) for v in _matrix_to_rpy(rotation)))
+        origin.set("rpy", " ".join(repr(float(v)) for v in pin.rpy.matrixToRpy(rotation)))
         joint.set("type", "fixed")
 
 
@@ -185,8 +170,6 @@ class CasadiRobotModel:
         active_joints: Sequence[str] | None = None,
         locked_q: Mapping[str, float] | None = None,
     ) -> None:
-        import pinocchio as pin
-
         cs_ = _casadi()
         path = Path(urdf_path)
         if not path.is_file():
@@ -462,7 +445,7 @@ def _transform(value: npt.ArrayLike, name: str) -> FloatArray:
 class CasadiPointFeatures:
     """CasADi pixel features of k points seen by a pinhole camera (Eq. 2), ``q -> s``.
 
-    Mirrors :class:`vampc.model.camera.PointFeatures`: the points are fixed in a robot frame (the
+    Mirrors :class:`vampc.model.features.PointFeatures`: the points are fixed in a robot frame (the
     paper's case, seen by a fixed camera) or in the world (``frame="world"``, for an eye-in-hand
     camera); the camera is fixed (``transform_camera_to_world``) or carried by a robot frame
     (``mount_frame`` + ``transform_camera_to_frame``). With the camera pose ``(R, t)`` in the
@@ -557,7 +540,7 @@ class CasadiPointFeatures:
     def from_point_features(
         cls, features: PointFeatures, robot: CasadiRobotModel
     ) -> CasadiPointFeatures:
-        """Mirror a :class:`vampc.model.camera.PointFeatures` (same camera, points and frame).
+        """Mirror a :class:`vampc.model.features.PointFeatures` (same camera, points and frame).
 
         Args:
             features: The Pinocchio-based feature model.
