@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from vampc.errors import VampcError
 
-__all__ = ["finite_float", "vector3"]
+__all__ = ["finite_float", "non_negative_float", "vector3"]
 
 ErrorFactory = Callable[[str], VampcError]
 
@@ -35,6 +35,17 @@ def finite_float(
         raise error(f"{name} must be a number, got {value!r}") from e
     if not math.isfinite(x):
         raise error(f"{name} must be finite, got {value!r}")
+    return x
+
+
+def non_negative_float(value: object, name: str, error: ErrorFactory) -> float:
+    """``value`` as a finite float >= 0, else ``error(message)`` is raised."""
+    try:
+        x = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError) as e:
+        raise error(f"{name} must be a number, got {value!r}") from e
+    if not (math.isfinite(x) and x >= 0.0):
+        raise error(f"{name} must be finite and >= 0, got {value!r}")
     return x
 
 

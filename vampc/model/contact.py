@@ -21,14 +21,13 @@ These functions run inside the 1 kHz simulation loop: per call they use plain fl
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
-from vampc._validation import vector3
+from vampc._validation import non_negative_float, vector3
 from vampc.errors import ContactError
 
 __all__ = ["ContactPlane", "Environment"]
@@ -39,17 +38,6 @@ FloatArray = npt.NDArray[np.float64]
 def _vector3(value: npt.ArrayLike, name: str) -> FloatArray:
     """Convert a configuration value to a finite, read-only float64 array of shape (3,)."""
     return vector3(value, name, ContactError)
-
-
-def _nonnegative(value: float, name: str) -> float:
-    """Convert a configuration value to a finite float >= 0."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError) as e:
-        raise ContactError(f"{name} must be a number, got {value!r}") from e
-    if not math.isfinite(x) or x < 0.0:
-        raise ContactError(f"{name} must be finite and >= 0, got {value!r}")
-    return x
 
 
 def xyz(v: npt.ArrayLike, name: str) -> list[float]:
@@ -102,8 +90,12 @@ class ContactPlane:
             raise ContactError(f"ContactPlane normal_world must be non-zero, got {normal.tolist()}")
         normal /= norm
         normal.flags.writeable = False
-        stiffness = _nonnegative(self.stiffness_N_per_m, "ContactPlane stiffness_N_per_m")
-        damping = _nonnegative(self.damping_Ns_per_m, "ContactPlane damping_Ns_per_m")
+        stiffness = non_negative_float(
+            self.stiffness_N_per_m, "ContactPlane stiffness_N_per_m", ContactError
+        )
+        damping = non_negative_float(
+            self.damping_Ns_per_m, "ContactPlane damping_Ns_per_m", ContactError
+        )
         object.__setattr__(self, "point_world", point)
         object.__setattr__(self, "normal_world", normal)
         object.__setattr__(self, "stiffness_N_per_m", stiffness)

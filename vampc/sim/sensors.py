@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from vampc._validation import finite_float, vector3
+from vampc._validation import finite_float, non_negative_float, vector3
 from vampc.errors import CameraError, ContactError
 from vampc.model.contact import xyz
 
@@ -33,14 +33,6 @@ FloatArray = npt.NDArray[np.float64]
 _SAMPLE_EPS = 1e-6
 # Tolerance, in s, of the camera's frame times (a frame is due when t + 1e-9 >= k / rate).
 _FRAME_TIME_EPS_S = 1e-9
-
-
-def _nonnegative(value: float, name: str) -> float:
-    """Convert a configuration value to a finite float >= 0."""
-    x = finite_float(value, name, ContactError)
-    if x < 0.0:
-        raise ContactError(f"{name} must be finite and >= 0, got {value!r}")
-    return x
 
 
 class ForceSensor:
@@ -93,7 +85,7 @@ class ForceSensor:
         if not math.isfinite(rate) or rate <= 0.0:
             raise ContactError(f"ForceSensor rate_Hz must be finite and > 0, got {rate_Hz!r}")
         self._rate = rate
-        self._noise_std = _nonnegative(noise_std_N, "ForceSensor noise_std_N")
+        self._noise_std = non_negative_float(noise_std_N, "ForceSensor noise_std_N", ContactError)
         self._bias = vector3(bias_N, "ForceSensor bias_N", ContactError)
         self._bias_xyz = tuple(self._bias.tolist())
         self._seed = seed
