@@ -29,12 +29,19 @@ def scenario_stub(
     segments: tuple[tuple[float, float, float], ...] = ((2.0, 4.0, 10.0),),
     tolerance_px: float = 5.0,
 ) -> Any:
-    """What compute_metrics reads from a Scenario: the metric settings and the force command."""
+    """What compute_metrics reads from a Scenario: the metric settings, the force command and
+    the robot's joint limits (|q| <= 3 rad, |dq| <= 2 rad/s; joint 1 unlimited)."""
+    limits = SimpleNamespace(
+        position_lower_rad=np.array([-3.0, -np.inf]),
+        position_upper_rad=np.array([3.0, np.inf]),
+        velocity_limit_rad_s=np.array([2.0, np.inf]),
+    )
     return SimpleNamespace(
         config=SimpleNamespace(
             metrics=MetricsConfig(convergence_tolerance_px=tolerance_px, approach_phase="approach")
         ),
         force_command=ForceCommand((1.0, 0.0, 0.0), segments),
+        robot=SimpleNamespace(limits=limits),
     )
 
 
@@ -269,7 +276,12 @@ def test_errors_after_the_approach_phase() -> None:
 
 
 def test_timing_and_solver_statistics() -> None:
-    log = make_log(solve_ms=[1.0, 2.0, 3.0, 4.0, 100.0], events=[{"t_s": 1.0}, {"t_s": 2.0}])
+    events = [
+        {"t_s": 1.0, "kind": "mpc"},
+        {"t_s": 2.0, "kind": "mpc"},
+        {"t_s": 2.5, "kind": "fault", "fault": "camera_frame_dropped"},  # not a slack event
+    ]
+    log = make_log(solve_ms=[1.0, 2.0, 3.0, 4.0, 100.0], events=events)
     m = compute_metrics(log, scenario_stub())
     assert m["realtime_factor"] == pytest.approx(5.0 / 2.0)
     assert m["mpc_solve_ms"] == {
@@ -296,3 +308,51 @@ def test_metrics_are_json_and_documented() -> None:
         "convergence_tolerance_px",
         "slack_events",
     }
+
+
+# --------------------------------------------------------------------------------------------------
+# Joint limits, the controlled stop and the fault events
+# --------------------------------------------------------------------------------------------------
+
+
+def test_joint_limit_violations_are_the_largest_excess() -> None:
+    q = np.zeros((N, 2))
+    q[5, 0] = 3.25  # 0.25 rad above the upper limit
+    q[9, 0] = -3.5  # 0.5 rad below the lower limit: the largest
+    q[12, 1] = 1.0e3  # joint 1 has no limit
+    dq = np.zeros((N, 2))
+    dq[7, 0] = -2.75  # 0.75 rad/s beyond the limit
+    dq[8, 1] = 50.0  # unlimited
+    m = compute_metrics(make_log(q=q, dq=dq), scenario_stub())
+    assert m["joint_position_limit_violation_rad"] == pytest.approx(0.5)
+    assert m["joint_velocity_limit_violation_rad_s"] == pytest.approx(0.75)
+
+
+def test_no_joint_limit_violation_is_zero() -> None:
+    q = np.full((N, 2), 2.999)
+    dq = np.full((N, 2), -1.999)
+    m = compute_metrics(make_log(q=q, dq=dq), scenario_stub())
+    assert m["joint_position_limit_violation_rad"] == 0.0
+    assert m["joint_velocity_limit_violation_rad_s"] == 0.0
+
+
+def test_controlled_stop_and_fault_events() -> None:
+    quiet = compute_metrics(make_log(), scenario_stub())
+    assert quiet["controlled_stop"] is None
+    assert quiet["fault_events"] == {}
+    events = [
+        {"t_s": 0.5, "kind": "fault", "fault": "camera_frame_dropped"},
+        {"t_s": 0.75, "kind": "fault", "fault": "camera_frame_dropped"},
+        {"t_s": 1.0, "kind": "fault", "fault": "feature_lost", "point": 0},
+        {"t_s": 1.0, "kind": "controlled_stop", "reason": "feature point(s) [0] lost"},
+        {"t_s": 1.25, "kind": "fault", "fault": "feature_regained", "point": 0},
+    ]
+    m = compute_metrics(make_log(events=events), scenario_stub())
+    assert m["controlled_stop"] == {"time_s": 1.0, "reason": "feature point(s) [0] lost"}
+    assert m["fault_events"] == {
+        "camera_frame_dropped": 2,
+        "feature_lost": 1,
+        "feature_regained": 1,
+    }
+    assert m["slack_events"] == 0
+    assert json.loads(json.dumps(m, allow_nan=False)) == m

@@ -343,8 +343,11 @@ def test_applied_torque_is_the_clipped_command(ibvs_log: Log) -> None:
 
 
 def test_huge_torques_are_clipped_in_tau_not_in_tau_cmd(paper_scenario: Scenario) -> None:
+    # 40 ms: joint 1 stays under its 10 rad/s limit (at 43 ms the controlled stop takes over,
+    # tests/test_safety.py)
     ctrl = scripted(paper_scenario, constant([500.0, -300.0]))
-    log = simulate(paper_scenario, ctrl, duration_s=0.05)
+    log = simulate(paper_scenario, ctrl, duration_s=0.04)
+    assert log.events == []
     np.testing.assert_array_equal(log.tau_cmd_Nm, np.tile([500.0, -300.0], (log.n_steps, 1)))
     np.testing.assert_array_equal(log.tau_Nm, np.tile([20.0, -20.0], (log.n_steps, 1)))
     metrics = compute_metrics(log, paper_scenario)
@@ -413,7 +416,14 @@ def test_infinite_torque_raises_simulation_error(paper_scenario: Scenario) -> No
 
 
 def test_divergence_raises_simulation_error(write_scenario) -> None:
-    path = write_scenario({"robot.torque_limit_Nm": 1.0e300})
+    # Limits so wide that the state leaves the safe set only when it is no longer finite.
+    wide = {
+        "robot.torque_limit_Nm": 1.0e300,
+        "robot.velocity_limit_rad_s": 1.0e300,
+        "robot.position_lower_rad": -1.0e300,
+        "robot.position_upper_rad": 1.0e300,
+    }
+    path = write_scenario(wide)
     scenario = load_scenario(path)
     with pytest.raises(SimulationError, match=r"diverged") as info:
         simulate(scenario, scripted(scenario, constant([1.0e300, -1.0e300])), duration_s=0.1)

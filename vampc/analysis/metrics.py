@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     from vampc.scenario.load import Scenario
     from vampc.sim.log import Log
 
-__all__ = ["METRIC_DESCRIPTIONS", "compute_metrics", "image_error_px"]
+__all__ = ["METRIC_DESCRIPTIONS", "compute_metrics", "image_error_px", "joint_limit_violations"]
 
 METRIC_DESCRIPTIONS: dict[str, str] = {
     "convergence_time_s": "first time in the approach phase after which the image error stays "
@@ -33,6 +33,14 @@ METRIC_DESCRIPTIONS: dict[str, str] = {
     "realtime_factor": "simulated time / wall time of the closed loop",
     "mpc_solve_ms": "median, p95 and max of the controller's solve times, ms (null without a "
     "solver)",
+    "joint_position_limit_violation_rad": "largest excess of a joint position over its limits, "
+    "rad (0 if none)",
+    "joint_velocity_limit_violation_rad_s": "largest excess of a joint speed over its velocity "
+    "limit, rad/s (0 if none)",
+    "controlled_stop": "the controlled stop: {time_s, reason} (null: the run completed without "
+    "one)",
+    "fault_events": "number of injected-fault events per kind (camera_frame_dropped, "
+    "feature_lost, feature_regained, force_sensor_dropout, force_sensor_recovered)",
 }
 
 
@@ -80,6 +88,13 @@ def compute_metrics(log: Log, scenario: Scenario) -> dict[str, Any]:
         rms_force = float(np.sqrt(np.mean((fd[active] - fn[active]) ** 2)))
     else:
         overshoot, rms_force = 0.0, math.nan
+
+    position_violation, velocity_violation = joint_limit_violations(log, scenario)
+    stop = next((e for e in log.events if e.get("kind") == "controlled_stop"), None)
+    fault_events: dict[str, int] = {}
+    for event in log.events:
+        if event.get("kind") == "fault":
+            fault_events[event["fault"]] = fault_events.get(event["fault"], 0) + 1
 
     tau_cmd = np.abs(log.tau_cmd_Nm)
     lim = log.torque_limit_Nm
@@ -130,5 +145,34 @@ def compute_metrics(log: Log, scenario: Scenario) -> dict[str, Any]:
         "approach_path_length_m": _none_if_nan(path_length),
         "realtime_factor": _none_if_nan(rtf),
         "mpc_solve_ms": solve,
-        "slack_events": len(log.events),
+        "slack_events": sum(1 for e in log.events if e.get("kind") == "mpc"),
+        "joint_position_limit_violation_rad": position_violation,
+        "joint_velocity_limit_violation_rad_s": velocity_violation,
+        "controlled_stop": (
+            None if stop is None else {"time_s": float(stop["t_s"]), "reason": str(stop["reason"])}
+        ),
+        "fault_events": fault_events,
     }
+
+
+def joint_limit_violations(log: Log, scenario: Scenario) -> tuple[float, float]:
+    """Largest excess of the logged joint positions and speeds over the robot's limits.
+
+    Args:
+        log: The run's log.
+        scenario: The scenario (its robot's limits).
+
+    Returns:
+        ``(position_rad, velocity_rad_s)``: ``max(q - upper, lower - q)`` and
+        ``max(|dq| - v_max)`` over joints and time, each 0 when within the limits.
+    """
+    limits = scenario.robot.limits
+    lower = np.asarray(limits.position_lower_rad, dtype=float)
+    upper = np.asarray(limits.position_upper_rad, dtype=float)
+    vmax = np.asarray(limits.velocity_limit_rad_s, dtype=float)
+    with np.errstate(invalid="ignore"):  # inf - inf for unlimited joints
+        position = np.maximum(log.q - upper[None, :], lower[None, :] - log.q)
+        velocity = np.abs(log.dq) - vmax[None, :]
+    position = np.where(np.isfinite(position), position, -np.inf)
+    velocity = np.where(np.isfinite(velocity), velocity, -np.inf)
+    return float(max(0.0, position.max())), float(max(0.0, velocity.max()))

@@ -294,7 +294,8 @@ class VisualAdmittance:
     """The visual-admittance trajectory generator: e_s such that s_r = s_d + e_s (Eq. 18).
 
     Call :meth:`update` once per force-sensor sample (1 kHz in the paper). While no force is
-    commanded or felt (``e_f = 0`` since :meth:`reset`) the offset is exactly zero.
+    commanded or felt (``e_f = 0`` since :meth:`reset`) the offset is exactly zero. While the
+    force sensor is stale (a dropout, ``obs.force_valid`` False) the offset and the integral hold.
 
     Args:
         context: The controller context (its robot and feature models are used).
@@ -358,13 +359,15 @@ class VisualAdmittance:
             dt_s: Time since the previous update, s (> 0; the force-sensor period).
 
         Returns:
-            The new offset e_s, px, shape (2k,) (a copy).
+            The new offset e_s, px, shape (2k,) (a copy); the held one while the force is stale.
 
         Raises:
             ControllerError: If ``dt_s`` is not a positive finite number.
         """
         if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0.0):
             raise ControllerError(f"VisualAdmittance.update: dt_s must be > 0, got {dt_s!r}")
+        if not obs.force_valid:  # a force-sensor dropout: no new sample to integrate, hold
+            return self._offset_px.copy()
         p = self.params
         # Eq. 19: e_f = F_d - F_e along the command direction, its integral, the virtual force.
         error = float(obs.force_command_N) - normal_force_N(obs)

@@ -61,6 +61,15 @@ class Observation:
         force_command_N: Commanded normal force F_d(t) along `force_direction_world`, N.
         force_direction_world: Unit direction of the force command, world frame, (3,).
         phase: Name of the current phase of the desired path.
+        features_valid: Which feature points the last frame saw, shape (k,) (False: occluded
+            or outside the image; its pixels in `features_px` are the last seen ones), or None
+            if all were seen.
+        camera_q: Joint positions at the capture of the last frame, rad, shape (n,) (the joint
+            reading timestamped with the frame; differs from `q` under camera latency), or None
+            (then `q` at the frame's arrival stands for it).
+        force_valid: False while the force sensor is in a dropout (`force_world_N` is then the
+            last sample, taken at `force_time_s`).
+        force_time_s: Time of the force sample in `force_world_N`, s, or None if unknown.
     """
 
     t_s: float
@@ -75,6 +84,10 @@ class Observation:
     force_command_N: float
     force_direction_world: FloatArray
     phase: str
+    features_valid: NDArray[np.bool_] | None = None
+    camera_q: FloatArray | None = None
+    force_valid: bool = True
+    force_time_s: float | None = None
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,9 @@ An image-space PD law through the feature Jacobian, then computed torque (Eq. 6,
     tau     = M(q) ddq + C(q, dq) dq + G(q) + J^T F_meas          (Eq. 1)
 
 ``s`` is the last camera frame corrected to the current joint state with the feature Jacobian,
-``s + J_s (q - q_frame)``, so that the 50 Hz camera does not add a 20 ms delay to the 1 kHz loop;
+``s + J_s (q - q_frame)`` (``q_frame``: the joints at the frame's capture), so that the 50 Hz
+camera does not add a 20 ms delay to the 1 kHz loop, and a dropped or late frame holds this
+prediction;
 ``s_dot = J_s dq`` from the joint sensors. The acceleration is scaled down by one factor
 ``alpha`` in [0, 1] (same direction) so that the commanded torque and acceleration stay within
 the limits whenever the gravity/Coriolis part alone allows it; ``alpha`` is reported in ``info``.
@@ -141,7 +143,8 @@ class IBVSController(Controller):
         robot = ctx.robot
         q, dq = obs.q, obs.dq
         if obs.new_camera_frame or self._q_frame is None:
-            self._q_frame = q.copy()
+            # The joints of the frame's capture (they differ from q under camera latency).
+            self._q_frame = (q if obs.camera_q is None else obs.camera_q).copy()
         _, jacobian, drift = ctx.features.features_jacobian_drift(q, dq)
         s = obs.features_px + jacobian @ (q - self._q_frame)
         s_ref = self.reference_features(obs)

@@ -94,13 +94,15 @@ class PVFCController(IBVSController):
         """s_r = s_d + J_s J^+ d (K_f e_f + K_i int e_f); advances the force integral.
 
         Called once per :meth:`step`; the integration step is the time since the previous call
-        (1 / rate_Hz at the first call).
+        (1 / rate_Hz at the first call). While the force sensor is stale (``obs.force_valid``
+        False) the integral holds.
         """
         p = self.params
         dt_s = 1.0 / self.rate_Hz if self._last_t_s is None else obs.t_s - self._last_t_s
         self._last_t_s = obs.t_s
         error = float(obs.force_command_N) - normal_force_N(obs)
-        integral = self._integral_Ns + max(dt_s, 0.0) * error
+        # A stale force (sensor dropout) is not integrated: the integral holds.
+        integral = self._integral_Ns + (max(dt_s, 0.0) * error if obs.force_valid else 0.0)
         if p.integral_limit_Ns is not None:
             integral = min(max(integral, -p.integral_limit_Ns), p.integral_limit_Ns)
         self._integral_Ns = integral

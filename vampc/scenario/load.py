@@ -302,6 +302,18 @@ def _build_camera(config: ScenarioConfig, file: Path | None) -> PinholeCamera:
         raise ConfigError(str(e), file=file, key="camera") from e
 
 
+def _check_faults(config: ScenarioConfig, n_points: int, file: Path | None) -> None:
+    """The ``faults:`` section refers to existing feature points."""
+    for i, occlusion in enumerate(config.faults.feature_occlusions):
+        if occlusion.point >= n_points:
+            raise ConfigError(
+                f"there is no feature point {occlusion.point}: features.points_m has "
+                f"{n_points} point(s), numbered from 0",
+                file=file,
+                key=f"faults.feature_occlusions.{i}.point",
+            )
+
+
 def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Scenario:
     """Build a :class:`Scenario` from a validated configuration.
 
@@ -354,6 +366,7 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
             key="features.points_m",
         ) from e
 
+    _check_faults(config, features.n_points, file)
     cc = config.camera
     width, height = cc.resolution_px
     lower = np.asarray(cc.image_lower_px or (0.0, 0.0), dtype=float)

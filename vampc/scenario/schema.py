@@ -16,9 +16,11 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import (
+    AfterValidator,
     ConfigDict,
     Field,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
@@ -26,14 +28,25 @@ from pydantic.dataclasses import dataclass
 from pydantic.fields import FieldInfo
 
 from vampc.errors import ConfigError
-from vampc.params import Int, NonNegativeNum, Num, PositiveNum, config_error, nested_dataclass
+from vampc.params import (
+    Int,
+    NonNegativeNum,
+    Num,
+    PositiveNum,
+    config_error,
+    nested_dataclass,
+)
 
 __all__ = [
     "CameraConfig",
+    "CameraFaultsConfig",
     "ControllerSelection",
     "EnvironmentConfig",
     "EyeInHandConfig",
     "EyeToHandConfig",
+    "FaultWindowConfig",
+    "FaultsConfig",
+    "FeatureOcclusionConfig",
     "FeaturesConfig",
     "ForceCommandConfig",
     "ForceSegmentConfig",
@@ -43,6 +56,7 @@ __all__ = [
     "PhaseConfig",
     "PlaneConfig",
     "RobotConfig",
+    "SafetyConfig",
     "ScenarioConfig",
     "SimulationConfig",
     "TrajectoryConfig",
@@ -368,6 +382,127 @@ class MetricsConfig:
     approach_phase: str = "approach"
 
 
+def _check_fraction(value: float) -> float:
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"must be in [0, 1], got {value}")
+    return value
+
+
+def _check_index(value: int) -> int:
+    if value < 0:
+        raise ValueError(f"must be an index >= 0, got {value}")
+    return value
+
+
+#: A probability: a number in [0, 1].
+Fraction = Annotated[float, Field(strict=True), AfterValidator(_check_fraction)]
+#: A 0-based index: an integer >= 0.
+Index = Annotated[int, Field(strict=True), AfterValidator(_check_index)]
+
+
+@_frozen
+class FaultWindowConfig:
+    """A time window ``[start_s, end_s)`` in which a fault is active.
+
+    Attributes:
+        start_s: Window start, s (>= 0).
+        end_s: Window end, s (> start_s; the window excludes it).
+    """
+
+    start_s: NonNegativeNum
+    end_s: NonNegativeNum
+
+    @field_validator("end_s")
+    @classmethod
+    def _after_start(cls, value: float, info: ValidationInfo) -> float:
+        start = info.data.get("start_s")
+        if start is not None and not value > start:
+            raise ValueError(f"must be > start_s ({start}), got {value}")
+        return value
+
+
+@_frozen
+class CameraFaultsConfig:
+    """Camera faults: dropped frames and latency (the first frame, at t = 0, always arrives).
+
+    Attributes:
+        drop_probability: Probability that a frame is dropped (never delivered), drawn per
+            frame from a generator seeded with ``simulation.seed + 2``; 0: none.
+        drop_windows: Windows in which every frame taken is dropped.
+        latency_s: Delay between a frame's capture and its delivery to the controller, s (the
+            observation carries the capture time and the image of then); 0: none.
+    """
+
+    drop_probability: Fraction = 0.0
+    drop_windows: list[FaultWindowConfig] = Field(default_factory=list)
+    latency_s: NonNegativeNum = 0.0
+
+
+@_frozen
+class FeatureOcclusionConfig:
+    """One feature point hidden from the camera over a time window.
+
+    Attributes:
+        point: Index of the point in ``features.points_m`` (0-based).
+        start_s: Occlusion start, s (>= 0).
+        end_s: Occlusion end, s (> start_s).
+    """
+
+    point: Index
+    start_s: NonNegativeNum
+    end_s: NonNegativeNum
+
+    @field_validator("end_s")
+    @classmethod
+    def _after_start(cls, value: float, info: ValidationInfo) -> float:
+        start = info.data.get("start_s")
+        if start is not None and not value > start:
+            raise ValueError(f"must be > start_s ({start}), got {value}")
+        return value
+
+
+@_frozen
+class FaultsConfig:
+    """Injected sensor faults (docs/reliability.md, "Faults"); default: none.
+
+    A feature point that leaves the image ``[0, width] x [0, height]`` is lost in every run,
+    faults or not.
+
+    Attributes:
+        camera: Frame drops and latency.
+        feature_occlusions: Feature points hidden over time windows (lost while hidden).
+        force_sensor_dropouts: Windows in which the force sensor delivers no new sample (the
+            last one is held and flagged stale).
+    """
+
+    camera: CameraFaultsConfig = Field(default_factory=CameraFaultsConfig)
+    feature_occlusions: list[FeatureOcclusionConfig] = Field(default_factory=list)
+    force_sensor_dropouts: list[FaultWindowConfig] = Field(default_factory=list)
+
+
+@_frozen
+class SafetyConfig:
+    """The safe set and the controlled stop (:mod:`vampc.controllers.safety`).
+
+    Outside the safe set (a joint beyond its position or velocity limit, the measured force
+    above ``force_limit_N``, a lost feature point, a force sensor stale for longer than
+    ``force_stale_limit_s``) every controller is replaced by the controlled stop: brake to rest
+    within the torque limits, then hold with gravity compensation and no force feed-forward.
+
+    Attributes:
+        force_limit_N: Largest measured contact force magnitude, N; default (null)
+            ``max(200 N, 20 max F_d)``, a sensor-protection bound above the baselines' impact
+            peaks (the paper's classical MPC peaks at 110 N).
+        force_stale_limit_s: Longest tolerated force-sensor dropout, s.
+        brake_rate_per_s: Braking gain k: the stop commands ``ddq = -k dq`` (clipped to the
+            acceleration limits), 1/s.
+    """
+
+    force_limit_N: PositiveNum | None = None
+    force_stale_limit_s: NonNegativeNum = 0.1
+    brake_rate_per_s: PositiveNum = 10.0
+
+
 @_frozen
 class ScenarioConfig:
     """A whole scenario.
@@ -386,6 +521,8 @@ class ScenarioConfig:
         controller: Controller selection and parameters.
         simulation: Duration, rates, seed.
         metrics: Metric settings.
+        faults: Injected sensor faults (default: none).
+        safety: The safe set and the controlled stop.
     """
 
     robot: RobotConfig
@@ -401,6 +538,8 @@ class ScenarioConfig:
     controller: ControllerSelection = Field(default_factory=ControllerSelection)
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+    faults: FaultsConfig = Field(default_factory=FaultsConfig)
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
 
 
 def parse_scenario_dict(data: Any, *, file: str | Path | None = None) -> ScenarioConfig:

@@ -3,9 +3,13 @@
 Per plant step ``i`` (time ``t = i dt``), :func:`simulate` runs these named steps:
 
 1. sensors (:mod:`vampc.sim.sensors`): joints (exact), force sensor at its rate (held), camera at
-   its frame rate (held between frames, seeded pixel noise);
+   its frame rate (held between frames, seeded pixel noise), with the scenario's faults
+   (:mod:`vampc.sim.faults`: frame drops and latency, feature loss, force-sensor dropouts; each
+   dropped frame and each loss of a feature or of the force sensor is a ``kind: "fault"`` event);
 2. observation and controller: at its own rate the controller turns an :class:`Observation` into
-   a torque command (held between calls);
+   a torque command (held between calls), through the
+   :class:`~vampc.controllers.safety.SafetySupervisor` (outside the safe set of ``safety:`` it
+   replaces the controller with the controlled stop, a ``kind: "controlled_stop"`` event);
 3. actuator saturation at the torque limits (``tau = clip(tau_cmd, -tau_max, tau_max)``);
 4. a log row: the state at ``t``, the torques applied over ``[t, t + dt)`` and the contact
    force at ``t``;
@@ -34,8 +38,10 @@ from vampc.controllers.base import (
     Observation,
     make_controller,
 )
+from vampc.controllers.safety import SafetyLimits, SafetySupervisor
 from vampc.errors import ConfigError, ControllerError, SimulationError, VampcError
 from vampc.model.features import FrameStates, PointFeatures
+from vampc.sim.faults import camera_faults_from_config, force_sensor_faults_from_config
 from vampc.sim.log import Log
 from vampc.sim.plant import PinocchioPlant, PlantState
 from vampc.sim.sensors import CameraSensor, ForceSensor
@@ -151,7 +157,8 @@ def simulate(
     """
     if controller is None or isinstance(controller, str):
         controller = build_controller(scenario, controller)
-    controller.reset()
+    supervisor = _supervisor(scenario, controller)
+    supervisor.reset()
     sim = scenario.config.simulation
     duration = sim.duration_s if duration_s is None else float(duration_s)
     if not (math.isfinite(duration) and duration > 0):
@@ -175,6 +182,8 @@ def simulate(
     state = plant.reset(scenario.initial_q, scenario.initial_dq)
     tau_cmd = np.zeros(plant.n)
     s_ref: FloatArray | None = None
+    faulty = camera.faults.active or force_sensor.has_dropouts
+    faults = _FaultEvents(camera, force_sensor, log) if faulty else None
     bar = _progress_bar(duration, progress)
     wall0 = time.perf_counter()
     for i in range(log.n_steps):
@@ -182,6 +191,8 @@ def simulate(
         # -- sensors: camera at its frame rate (held), force sensor at its rate (held) --
         new_frame = camera.sample(t, state.q)
         f_meas = force_sensor.sample(t, state.contact_force_world_N)
+        if faults is not None:
+            faults.record(t)
         # -- observation and controller, at the controller's rate (the command is held) --
         if i % ctrl_period_steps == 0:
             obs = Observation(
@@ -197,8 +208,12 @@ def simulate(
                 force_command_N=force_command[i],
                 force_direction_world=direction,
                 phase=phases[i],
+                features_valid=None if camera.all_valid else camera.features_valid,
+                camera_q=camera.frame_q,
+                force_valid=not force_sensor.stale,
+                force_time_s=force_sensor.last_sample_time_s,
             )
-            tau_cmd, s_ref = _control(controller, obs, plant.n, log)
+            tau_cmd, s_ref = _control(supervisor, obs, plant.n, log)
         # -- actuator saturation (the only clipping in the loop, and it is logged) --
         tau = np.minimum(np.maximum(tau_cmd, -tau_max), tau_max)
         # -- log row: the state at t, the torque applied over [t, t + dt) --
@@ -241,23 +256,78 @@ def _controller_period_steps(controller: Controller, plant_rate_Hz: float) -> in
     return int(steps)
 
 
+def _supervisor(scenario: Scenario, controller: Controller) -> SafetySupervisor:
+    """The controller inside the safety supervisor of the scenario's ``safety:`` section."""
+    cfg = scenario.config.safety
+    try:
+        limits = SafetyLimits.from_context(
+            controller.context,
+            force_limit_N=cfg.force_limit_N,
+            force_stale_limit_s=cfg.force_stale_limit_s,
+            brake_rate_per_s=cfg.brake_rate_per_s,
+        )
+    except ConfigError as e:
+        raise ConfigError(e.reason, file=scenario.path, key=e.key) from e
+    return SafetySupervisor(controller, limits)
+
+
+class _FaultEvents:
+    """Records the sensors' faults as ``kind: "fault"`` events of the log: each dropped frame,
+    each loss and recovery of a feature point, each start and end of a force-sensor dropout."""
+
+    def __init__(self, camera: CameraSensor, force_sensor: ForceSensor, log: Log) -> None:
+        self.camera, self.force_sensor, self.log = camera, force_sensor, log
+        self._dropped = 0
+        self._valid = camera.features_valid
+        self._stale = False
+
+    def record(self, t_s: float) -> None:
+        """Compare the sensors with the previous step and log what changed at ``t_s``."""
+        events = self.log.events
+        camera = self.camera
+        if camera.frames_dropped != self._dropped:
+            self._dropped = camera.frames_dropped
+            events.append({"t_s": t_s, "kind": "fault", "fault": "camera_frame_dropped"})
+        valid = camera.features_valid
+        if valid is not self._valid:
+            for j in np.flatnonzero(valid != self._valid).tolist():
+                fault = "feature_regained" if valid[j] else "feature_lost"
+                events.append({"t_s": t_s, "kind": "fault", "fault": fault, "point": j})
+            self._valid = valid
+        stale = self.force_sensor.stale
+        if stale != self._stale:
+            fault = "force_sensor_dropout" if stale else "force_sensor_recovered"
+            events.append({"t_s": t_s, "kind": "fault", "fault": fault})
+            self._stale = stale
+
+
 def _build_sensors(
     scenario: Scenario, plant_features: PointFeatures
 ) -> tuple[CameraSensor, ForceSensor]:
-    """The camera and force sensors of a run, seeded from ``simulation.seed`` (camera: the seed,
-    force sensor: the seed + 1, so that the two noise sequences are independent)."""
+    """The camera and force sensors of a run, seeded from ``simulation.seed`` (camera noise: the
+    seed, force sensor: the seed + 1, camera frame drops: the seed + 2, so that the sequences are
+    independent), with the scenario's faults."""
     seed = scenario.config.simulation.seed
+    faults = scenario.config.faults
     try:
         camera = CameraSensor(
             plant_features,
             pixel_noise_std_px=scenario.config.camera.pixel_noise_std_px,
             seed=seed,
+            faults=camera_faults_from_config(faults),
+            drop_seed=seed + 2,
         )
     except VampcError as e:
         raise ConfigError(str(e), file=scenario.path, key="camera.pixel_noise_std_px") from e
     cfg = scenario.config.force_sensor
     try:
-        force_sensor = ForceSensor(cfg.rate_Hz, cfg.noise_std_N, cfg.bias_N, seed=seed + 1)
+        force_sensor = ForceSensor(
+            cfg.rate_Hz,
+            cfg.noise_std_N,
+            cfg.bias_N,
+            seed=seed + 1,
+            faults=force_sensor_faults_from_config(faults),
+        )
     except VampcError as e:
         raise ConfigError(str(e), file=scenario.path, key="force_sensor") from e
     return camera, force_sensor
@@ -303,9 +373,10 @@ def _empty_log(scenario: Scenario, controller: str, duration_s: float, tau_max: 
 
 
 def _control(
-    controller: Controller, obs: Observation, n: int, log: Log
+    controller: SafetySupervisor, obs: Observation, n: int, log: Log
 ) -> tuple[FloatArray, FloatArray | None]:
-    """One controller call: the torque command (checked) and the reference features s_r.
+    """One (supervised) controller call: the torque command (checked) and the reference features
+    s_r.
 
     Appends the solve time and the controller's events to the log.
 

@@ -15,6 +15,13 @@ Per call, at the plant rate (1 kHz, Section 5.2):
    acceleration of the current step, ``u_0`` of the last plan, into
    ``tau = M u_0 + C dq + G + J^T F_meas`` with the measured state and force.
 
+Camera faults (docs/reliability.md "Faults"): the MPC's measured features are those of the last
+frame that *arrived*, moved to the current joint state by the feature model,
+``s0 = s_frame + s(q0) - s(q_frame)`` with ``q_frame`` the joints at the frame's capture; a
+dropped or late frame therefore holds the last prediction (a held frame is never taken for a
+new one), and the MPC keeps solving at its rate. A lost feature or a state outside the safe set
+is handled by the controlled stop of :mod:`vampc.controllers.safety`, not here.
+
 ``proposed`` stacks every constraint family of docs/mpc.md; ``classical`` is the same MPC
 without the torque (Eq. 24-25) and force (Eq. 28) constraints (Section 5.1, Controller 2). The
 solver is chosen by the parameter ``solver``: ``proxsuite`` (the SQP,
@@ -262,7 +269,9 @@ class MPCController(Controller):
     def step(self, obs: Observation) -> ControlOutput:
         """One call at the plant rate: admittance, MPC when due, torque generator."""
         if obs.new_camera_frame or self._q_frame is None:
-            self._q_frame = np.array(obs.q, dtype=np.float64)
+            # The joint positions of the frame's capture (they differ from q under latency).
+            q_frame = obs.q if obs.camera_q is None else obs.camera_q
+            self._q_frame = np.array(q_frame, dtype=np.float64)
             self._frame_time_s = obs.camera_time_s
         offset = (
             self.admittance.update(obs, self._plant_dt_s)
