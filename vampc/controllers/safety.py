@@ -13,10 +13,11 @@ While the observation is in the safe set the controller's output passes through 
 the first call outside it the supervisor latches the *controlled stop* (until :meth:`reset`)
 and the controller is not called again. The stop is one law, Eq. 1 with zero contact force::
 
-    ddq* = clip(-k dq, -a_max, a_max)            (brake: dq -> 0 at rate k = brake_rate_per_s)
+    ddq* = -k dq                                 (brake: dq -> 0 at rate k = brake_rate_per_s)
     tau  = clip(M(q) ddq* + C(q, dq) dq + G(q), -tau_max, tau_max)
 
-so it brakes within the torque limits and, once at rest, holds the arm with gravity
+so it brakes within the torque limits (as hard as they allow: the joint acceleration limit is a
+bound of the MPC's plan, not of the actuators) and, once at rest, holds the arm with gravity
 compensation ``tau = G(q)``. It has no force feed-forward (no ``J^T F`` term, no force command):
 the arm never pushes, and in contact the environment's force ``-J^T F_e`` moves it back out
 until the force vanishes. The stop is reported once as an event
@@ -78,7 +79,6 @@ class SafetyLimits:
         force_limit_N: Largest measured contact force magnitude, N (> 0).
         force_stale_limit_s: Longest tolerated force-sensor dropout, s (>= 0).
         brake_rate_per_s: Braking gain k of the stop, 1/s (> 0).
-        acceleration_limit_rad_s2: Symmetric joint acceleration limits of the brake, rad/s^2.
         torque_limit_Nm: Symmetric torque limits of the brake, N m, shape (n,).
     """
 
@@ -88,7 +88,6 @@ class SafetyLimits:
     force_limit_N: float
     force_stale_limit_s: float
     brake_rate_per_s: float
-    acceleration_limit_rad_s2: FloatArray
     torque_limit_Nm: FloatArray
 
     def __post_init__(self) -> None:
@@ -124,7 +123,7 @@ class SafetyLimits:
         force_stale_limit_s: float = 0.1,
         brake_rate_per_s: float = 10.0,
     ) -> SafetyLimits:
-        """The limits of a controller context (its joint, torque and acceleration limits).
+        """The limits of a controller context (its joint and torque limits).
 
         Args:
             context: The controller context.
@@ -142,7 +141,6 @@ class SafetyLimits:
             force_limit_N=float(limit),
             force_stale_limit_s=float(force_stale_limit_s),
             brake_rate_per_s=float(brake_rate_per_s),
-            acceleration_limit_rad_s2=np.asarray(context.acceleration_limit_rad_s2, dtype=float),
             torque_limit_Nm=np.asarray(context.torque_limit_Nm, dtype=float),
         )
 
@@ -186,9 +184,9 @@ def stop_torque(
 ) -> FloatArray:
     """The controlled stop's torque: brake to rest, then hold with gravity compensation.
 
-    ``tau = clip(M ddq* + C dq + G, -tau_max, tau_max)`` with
-    ``ddq* = clip(-k dq, -a_max, a_max)`` (Eq. 1 with zero contact force: no force
-    feed-forward, so the arm never pushes); at rest ``tau = G(q)``.
+    ``tau = clip(M ddq* + C dq + G, -tau_max, tau_max)`` with ``ddq* = -k dq`` (Eq. 1 with
+    zero contact force: no force feed-forward, so the arm never pushes); at rest
+    ``tau = G(q)``.
 
     Args:
         context: The controller context (its robot model).
@@ -199,10 +197,9 @@ def stop_torque(
     Returns:
         The torque, N m, shape (n,), within the torque limits.
     """
-    a_max = limits.acceleration_limit_rad_s2
-    ddq = np.clip(-limits.brake_rate_per_s * dq, -a_max, a_max)
     q = np.asarray(q, dtype=np.float64)
     dq = np.asarray(dq, dtype=np.float64)
+    ddq = -limits.brake_rate_per_s * dq
     tau = context.robot.inverse_dynamics_unchecked(q, dq, ddq)  # Eq. 1, F = 0
     tau_max = limits.torque_limit_Nm
     return np.asarray(np.clip(tau, -tau_max, tau_max), dtype=np.float64)

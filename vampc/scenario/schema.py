@@ -494,8 +494,8 @@ class SafetyConfig:
             ``max(200 N, 20 max F_d)``, a sensor-protection bound above the baselines' impact
             peaks (the paper's classical MPC peaks at 110 N).
         force_stale_limit_s: Longest tolerated force-sensor dropout, s.
-        brake_rate_per_s: Braking gain k: the stop commands ``ddq = -k dq`` (clipped to the
-            acceleration limits), 1/s.
+        brake_rate_per_s: Braking gain k: the stop commands ``ddq = -k dq``, its torque clipped
+            to the torque limits, 1/s.
     """
 
     force_limit_N: PositiveNum | None = None
