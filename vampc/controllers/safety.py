@@ -148,35 +148,48 @@ class SafetyLimits:
 def safe_set_violation(obs: Observation, limits: SafetyLimits) -> str | None:
     """Why ``obs`` is outside the safe set (the first reason found), or None if it is inside.
 
+    Runs at every controller call: the test inside the safe set is a few float comparisons
+    (Python floats, several times faster than numpy for the few joints of an arm); the reason
+    is only worked out outside it.
+
     Args:
         obs: The observation.
         limits: The safe set.
     """
+    inside = obs.features_valid is None or bool(obs.features_valid.all())
+    if inside:
+        joints = zip(obs.q.tolist(), obs.dq.tolist(), limits.joint_bounds, strict=True)
+        for x, v, (lo, hi, vmax) in joints:
+            if not (lo <= x <= hi and -vmax <= v <= vmax):
+                inside = False
+                break
+    if inside:
+        fx, fy, fz = obs.force_world_N.tolist()
+        inside = fx * fx + fy * fy + fz * fz <= limits.force_limit_N**2
+    if inside and not obs.force_valid and obs.force_time_s is not None:
+        inside = obs.t_s - obs.force_time_s <= limits.force_stale_limit_s
+    return None if inside else _violation_reason(obs, limits)
+
+
+def _violation_reason(obs: Observation, limits: SafetyLimits) -> str:
+    """The message of the first safe-set test that ``obs`` fails."""
     valid = obs.features_valid
     if valid is not None and not valid.all():
         lost = [int(j) for j in np.flatnonzero(~valid)]
         return f"feature point(s) {lost} lost (occluded or outside the image)"
-    # Python floats: for the few joints of an arm this is several times faster than numpy.
-    bounds = limits.joint_bounds
-    joints = zip(obs.q.tolist(), obs.dq.tolist(), bounds, strict=True)
+    joints = zip(obs.q.tolist(), obs.dq.tolist(), limits.joint_bounds, strict=True)
     for j, (x, v, (lo, hi, vmax)) in enumerate(joints):
         if not lo <= x <= hi:
             return f"joint {j} position {x:.4g} rad outside its limits [{lo:.4g}, {hi:.4g}] rad"
         if not -vmax <= v <= vmax:
             return f"joint {j} velocity {v:.4g} rad/s beyond its limit {vmax:.4g} rad/s"
-    fx, fy, fz = obs.force_world_N.tolist()
-    if fx * fx + fy * fy + fz * fz > limits.force_limit_N**2:
-        magnitude = math.sqrt(fx * fx + fy * fy + fz * fz)
+    magnitude = float(np.linalg.norm(obs.force_world_N))
+    if magnitude > limits.force_limit_N:
         return (
             f"measured force {magnitude:.4g} N above the safety limit {limits.force_limit_N:.4g} N"
         )
-    if not obs.force_valid and obs.force_time_s is not None:
-        age_s = obs.t_s - obs.force_time_s
-        if age_s > limits.force_stale_limit_s:
-            return (
-                f"force sensor stale for {age_s:.4g} s (limit {limits.force_stale_limit_s:.4g} s)"
-            )
-    return None
+    age_s = obs.t_s - (obs.force_time_s if obs.force_time_s is not None else obs.t_s)
+    return f"force sensor stale for {age_s:.4g} s (limit {limits.force_stale_limit_s:.4g} s)"
 
 
 def stop_torque(
