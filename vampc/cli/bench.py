@@ -59,7 +59,8 @@ def machine_info() -> dict[str, Any]:
     """What this machine is (for the record in bench.json)."""
     import casadi
     import pinocchio
-    import proxsuite
+
+    from vampc.controllers.mpc import qp  # imports ProxSuite with the build vampc uses
 
     cpu = platform.processor() or platform.machine()
     try:
@@ -78,7 +79,8 @@ def machine_info() -> dict[str, Any]:
         "python": platform.python_version(),
         "numpy": np.__version__,
         "pinocchio": pinocchio.__version__,
-        "proxsuite": getattr(proxsuite, "__version__", "unknown"),
+        "proxsuite": getattr(qp.proxsuite, "__version__", "unknown"),
+        "proxsuite_module": qp.PROXSUITE_MODULE,
         "casadi": getattr(casadi, "__version__", "unknown"),
         "load_average_1_5_15min": [round(x, 2) for x in load],
     }

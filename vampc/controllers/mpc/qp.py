@@ -31,23 +31,67 @@ the slack columns of the elastic stage carry ``1 / ||G_r||`` so that the slacks 
 units): the row norms change by orders of magnitude between calls (contact, the force rows'
 ``K_fm`` factor) while ProxSuite's preconditioner is computed once, and the many nearly parallel
 force rows of the sub-steps made some QPs take thousands of iterations without it.
+
+vampc loads ProxSuite's portable build, not the AVX2/AVX-512 build ProxSuite picks for the CPU
+(:func:`_import_portable_proxsuite`, :data:`PROXSUITE_MODULE`): the same run then gives the same
+log bit for bit in every process (issue 9).
 """
 
 from __future__ import annotations
 
+import sys
 import time
+import types
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from proxsuite import proxqp
 
 from vampc.errors import SolverError
+
+
+def _import_portable_proxsuite() -> Any:
+    """Import ProxSuite with its portable (SSE2) build rather than its AVX2/AVX-512 build.
+
+    ProxSuite's ``__init__`` loads ``proxsuite_pywrap_avx512`` or ``_avx2`` when
+    ``proxsuite.instructionset`` reports the CPU feature. Those builds allocate the dense QP
+    workspace (LDLT storage among others) with 16-byte alignment (``Alloc<SimdAlignedSystemAlloc>::
+    min_align`` in ``proxsuite/linalg/dense/ldlt.hpp`` takes the smaller of 16 and the SIMD width)
+    while their kernels use 32/64-byte packets, so a solve's rounding depends on where malloc put
+    the workspace modulo 64, that is on the process's heap history: the same QP gave solutions
+    1e-12 apart, and the closed loop amplified that to 5e-6 N from t = 0.70 s (issue 9). The
+    portable build's 16-byte packets are always aligned (glibc's malloc guarantees 16), so its
+    results do not depend on addresses. Its solves are as fast on the shipped scenarios (median
+    MPC step within 10 %).
+
+    Only the CPU probe is replaced, only while ProxSuite's ``__init__`` runs. If ProxSuite was
+    imported before vampc (by the user), its choice stays (two builds cannot be loaded in one
+    process): results are then reproducible to about 1e-5 only.
+    """
+    probe = None
+    if "proxsuite" not in sys.modules:
+        probe = types.ModuleType("proxsuite.instructionset")
+        probe.has_AVX512F = probe.has_AVX2 = lambda: False  # type: ignore[attr-defined]
+        sys.modules["proxsuite.instructionset"] = probe
+    try:
+        import proxsuite as module
+    finally:
+        if probe is not None and sys.modules.get("proxsuite.instructionset") is probe:
+            del sys.modules["proxsuite.instructionset"]
+    return module
+
+
+proxsuite = _import_portable_proxsuite()
+proxqp = proxsuite.proxqp
+#: The ProxSuite extension module in use (``proxsuite.proxsuite_pywrap`` unless ProxSuite was
+#: imported before vampc).
+PROXSUITE_MODULE: str = getattr(getattr(proxsuite, "_submodule", None), "__name__", "unknown")
 
 __all__ = [
     "HARD_FEASIBILITY_TOL",
     "INFINITY",
+    "PROXSUITE_MODULE",
     "ProxQPSolver",
     "QPProblem",
     "QPResult",
