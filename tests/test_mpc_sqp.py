@@ -7,7 +7,6 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from paper_case import DIRECTION, Q_P1, Q_START, paper_context, paper_features
-from proxsuite import proxqp
 from scipy.optimize import minimize
 from ur5_case import ur5_eye_to_hand_features
 
@@ -20,7 +19,7 @@ from vampc.controllers.mpc.problem import (
     check_stage,
     shift_plan,
 )
-from vampc.controllers.mpc.qp import ProxQPSolver, QPProblem, SoftQP
+from vampc.controllers.mpc.qp import ProxQPSolver, QPProblem, SoftQP, proxqp
 from vampc.controllers.mpc.sqp import SQPSolver
 from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.errors import ConfigError, ControllerError, SolverError
