@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
+import re
+import select
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -271,10 +276,12 @@ def test_unwritable_output_folder(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert "output folder cannot be written" in line
 
 
-def test_bad_duration(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    args = ["run", "--out", str(tmp_path / "out"), "--no-plots", "--duration", "-1"]
+@pytest.mark.parametrize("duration", ["-1", "0", "nan", "inf"])
+def test_bad_duration(tmp_path: Path, capsys: pytest.CaptureFixture[str], duration: str) -> None:
+    args = ["run", "--out", str(tmp_path / "out"), "--no-plots", "--duration", duration]
     line = bad_input_line(capsys, args)
-    assert "duration must be > 0" in line
+    assert "--duration: duration must be > 0" in line
+    assert list(tmp_path.iterdir()) == []  # refused before anything is written
 
 
 @pytest.mark.parametrize(
@@ -429,3 +436,331 @@ def test_full_paper_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert metrics["force_rms_error_N"] is not None
     data = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
     assert data.shape[0] == 5001
+
+
+# --------------------------------------------------------------------------------------------------
+# No data lost: failed and interrupted runs, output folders, atomic files (docs/reliability.md)
+# --------------------------------------------------------------------------------------------------
+
+VAMPC = [sys.executable, "-m", "vampc.cli"]
+FIGURES = ("force", "image_error", "image_trajectory", "position", "torque")
+
+
+def assert_whole_run_folder(out: Path) -> dict[str, Any]:
+    """Every file of a run folder parses, nothing temporary is left in it or beside it.
+
+    Returns:
+        Its metrics.json.
+    """
+    from matplotlib.image import imread
+
+    from vampc.sim.log import read_trajectory_csv
+
+    names = sorted(p.name for p in out.iterdir())
+    assert {"trajectory.csv", "metrics.json", "scenario.yaml"} <= set(names), names
+    assert not [n for n in names if n.startswith(".")], names  # no temporary file
+    beside = [p.name for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
+    assert beside in ([], [f".{out.name}.lock"]), beside  # no staging or old folder
+    metrics = strict_json((out / "metrics.json").read_text(encoding="utf-8"))
+    assert metrics["status"] in ("completed", "failed", "interrupted")
+    load_scenario(out / "scenario.yaml")
+    if metrics["rows"] > 0:
+        columns = read_trajectory_csv(out / "trajectory.csv")
+        assert columns["t_s"].shape == (metrics["rows"],)
+    else:
+        header = (out / "trajectory.csv").read_text(encoding="ascii").splitlines()
+        assert len(header) == 1 and header[0].startswith("t,q_0,")
+    for name in names:
+        if name.endswith(".png"):
+            assert imread(out / name).ndim == 3, name  # the whole image decodes
+    return metrics
+
+
+def scenario_with(write_scenario, name: str, overrides: dict[str, Any]) -> Path:
+    return write_scenario(overrides, name=f"{name}.yaml")
+
+
+@pytest.fixture
+def stiff_wall(write_scenario) -> Path:
+    """The paper scenario with a wall of 1e9 N/m: `classical` diverges at first contact
+    (t ~ 0.45 s; the exact step is chaotic), `pvfc` completes 0.6 s."""
+    return scenario_with(
+        write_scenario, "stiff_wall", {"environment.planes.0.stiffness_N_per_m": 1.0e9}
+    )
+
+
+@pytest.fixture
+def weak_motors(write_scenario) -> Path:
+    """The paper scenario with 5 N m motors, below the gravity load: `proposed`'s elastic QP
+    becomes infeasible (t ~ 0.26 s)."""
+    return scenario_with(write_scenario, "weak_motors", {"robot.torque_limit_Nm": 5.0})
+
+
+@pytest.mark.parametrize(
+    ("scenario", "controller", "reason"),
+    [
+        ("stiff_wall", "classical", "non-finite"),
+        ("weak_motors", "proposed", "the elastic MPC QP is infeasible"),
+    ],
+)
+def test_a_failed_run_writes_its_log_and_exits_1(
+    request: pytest.FixtureRequest, tmp_path: Path, scenario: str, controller: str, reason: str
+) -> None:
+    path = request.getfixturevalue(scenario)
+    out = tmp_path / "out"
+    command = [*VAMPC, "run", str(path), "-c", controller, "--duration", "0.6", "--no-plots"]
+    result = subprocess.run(
+        [*command, "-q", "--out", str(out)], capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 1, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("vampc: error: the run failed at t = "), lines[0]
+    assert reason in lines[0] and f"its log up to the failure is in {out}" in lines[0]
+    metrics = assert_whole_run_folder(out)
+    assert metrics["status"] == "failed"
+    assert reason in metrics["reason"] and "\n" not in metrics["reason"]
+    assert metrics["controller"] == controller
+    t_s = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1, ndmin=2)[:, 0]
+    assert 0.1 < metrics["failed_at_s"] < 0.6
+    assert metrics["rows"] == t_s.size > 0
+    # the rows before the step that failed (and that step's row if its plant step diverged)
+    assert metrics["failed_at_s"] in (pytest.approx(t_s[-1]), pytest.approx(t_s[-1] + 1e-3))
+    assert metrics["max_commanded_torque_Nm"] > 0  # metrics of the partial log
+
+
+def test_a_completed_run_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    assert main(run_args(None, out)) == 0
+    metrics = assert_whole_run_folder(out)
+    assert metrics["status"] == "completed" and "reason" not in metrics
+    assert metrics["rows"] == 51
+
+
+class Running:
+    """A ``vampc`` command in a subprocess, its stderr on a pseudo-terminal (so that it shows its
+    progress bar, which tells how far the simulation is)."""
+
+    def __init__(self, args: list[str], cwd: Path) -> None:
+        import fcntl
+        import pty
+        import struct
+        import termios
+
+        master, slave = pty.openpty()
+        # a terminal 120 columns wide (tqdm draws nothing on a terminal of width 0)
+        fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
+        self.proc = subprocess.Popen(
+            [*VAMPC, *args],
+            cwd=cwd,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=slave,
+        )
+        os.close(slave)
+        self.master = master
+        self.stderr = b""
+
+    def _read(self, timeout_s: float) -> bool:
+        """Read what stderr has (waiting up to timeout_s); False once it is closed."""
+        ready, _, _ = select.select([self.master], [], [], timeout_s)
+        if not ready:
+            return True
+        try:
+            chunk = os.read(self.master, 65536)
+        except OSError:  # EIO: the process closed its terminal
+            return False
+        self.stderr += chunk
+        return bool(chunk)
+
+    def wait_simulated(self, t_s: float) -> None:
+        """Wait until the progress bar shows at least t_s simulated seconds."""
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline:
+            done = [
+                float(x) for x in re.findall(rb"(\d+\.\d\d)/\d+\.\d\d s simulated", self.stderr)
+            ]
+            if done and max(done) >= t_s:
+                return
+            assert self.proc.poll() is None, self.stderr.decode(errors="replace")
+            self._read(0.5)
+        raise AssertionError(f"the run did not reach t = {t_s} s: {self.stderr[-500:]!r}")
+
+    def finish(self) -> tuple[int, list[str]]:
+        """Wait for the exit; its code and stderr lines (progress bar removed)."""
+        deadline = time.monotonic() + 300
+        while self.proc.poll() is None and time.monotonic() < deadline:
+            self._read(0.2)
+        while self._read(0.2):
+            pass
+        os.close(self.master)
+        code = self.proc.wait(timeout=60)
+        self.proc.stdout.close()  # type: ignore[union-attr]
+        text = self.stderr.decode(errors="replace").replace("\r", "\n")
+        lines = [line.strip() for line in text.splitlines()]
+        return code, [line for line in lines if line and "s simulated" not in line]
+
+
+def long_run(out: Path, *extra: str) -> list[str]:
+    """A run far longer than the tests wait (they stop it): the paper scenario for 60 s."""
+    return ["run", "--duration", "60", "--no-plots", "--out", str(out), *extra]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_an_interrupted_run_writes_the_log_so_far_and_exits_130(
+    tmp_path: Path, signum: signal.Signals
+) -> None:
+    out = tmp_path / "out"
+    run = Running(long_run(out), tmp_path)
+    run.wait_simulated(0.2)
+    run.proc.send_signal(signum)
+    code, lines = run.finish()
+    assert code == 130, lines
+    name = signal.Signals(signum).name
+    assert lines[-1].startswith("vampc: interrupted at t = "), lines
+    assert lines[-1].endswith(f" ({name} received); the log so far is in {out}"), lines
+    metrics = assert_whole_run_folder(out)
+    assert metrics["status"] == "interrupted"
+    assert metrics["reason"] == f"{name} received"
+    assert metrics["interrupted_at_s"] >= 0.2
+    assert metrics["rows"] == round(metrics["interrupted_at_s"] * 1000)  # rows before that step
+    t_s = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)[:, 0]
+    assert t_s.size == metrics["rows"]
+    np.testing.assert_allclose(t_s, 1e-3 * np.arange(t_s.size), atol=1e-9)
+
+
+def test_signals_during_the_final_writes_never_truncate_a_file(tmp_path: Path) -> None:
+    """Once the run is written into its staging folder, a burst of SIGINT and SIGTERM: the
+    writes (figures included) finish, the folder is whole, the command exits 130."""
+    out = tmp_path / "out"
+    run = Running(["run", "--duration", "0.3", "--out", str(out)], tmp_path)
+    deadline = time.monotonic() + 300
+    while not list(tmp_path.glob(".out.partial-*/trajectory.csv")):  # the final writes began
+        assert run.proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.005)
+    for signum in [signal.SIGINT, signal.SIGTERM] * 3:  # ~0.1 s; drawing 5 figures takes longer
+        run.proc.send_signal(signum)
+        time.sleep(0.02)
+    code, lines = run.finish()
+    assert code == 130, lines
+    assert lines[-1] == "vampc: interrupted", lines
+    metrics = assert_whole_run_folder(out)
+    assert metrics["status"] == "completed"
+    assert sorted(p.stem for p in out.glob("*.png")) == sorted(FIGURES)
+
+
+def test_a_second_run_into_a_busy_folder_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    first = Running(long_run(out), tmp_path)
+    first.wait_simulated(0.1)
+    second = subprocess.run(
+        [*VAMPC, *run_args(None, out, "-c", "ibvs", "--overwrite")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert second.returncode == 2, second.stderr
+    assert second.stderr.strip() == (
+        f"vampc: error: {out}: output folder is in use by another vampc command "
+        f"(pid {first.proc.pid}): wait for it to end, or choose another --out"
+    )
+    first.proc.send_signal(signal.SIGINT)
+    code, lines = first.finish()
+    assert code == 130, lines
+    metrics = assert_whole_run_folder(out)
+    assert (metrics["controller"], metrics["status"]) == ("proposed", "interrupted")
+
+
+def test_a_killed_run_leaves_the_previous_folder_whole(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    assert main(run_args(None, out, "-c", "ibvs")) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    killed = Running(long_run(out, "--overwrite"), tmp_path)
+    killed.wait_simulated(0.1)
+    killed.proc.kill()  # SIGKILL: nothing can be cleaned up
+    assert killed.finish()[0] == -signal.SIGKILL
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert len(list(tmp_path.glob(".out.partial-*"))) == 1  # what the killed run had written
+    assert main(run_args(None, out, "-c", "pvfc", "--overwrite")) == 0  # cleans up after it
+    metrics = assert_whole_run_folder(out)
+    assert metrics["controller"] == "pvfc"
+
+
+def test_a_non_empty_out_is_refused_unless_overwrite(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    line = bad_input_line(capsys, run_args(None, out))
+    assert line == (
+        f"vampc: error: {out}: output folder is not empty (it holds another run or other "
+        "files): pass --overwrite to replace it, or choose another --out"
+    )
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert main(run_args(None, out, "--overwrite")) == 0
+    assert "notes.txt" not in {p.name for p in out.iterdir()}  # replaced whole
+    assert_whole_run_folder(out)
+    assert main(run_args(None, out, "-c", "ibvs")) == 2  # a run is not empty either
+    capsys.readouterr()
+
+
+def test_an_empty_out_is_used(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    assert main(run_args(None, out)) == 0
+    assert_whole_run_folder(out)
+
+
+def test_a_file_is_not_an_output_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    out.write_text("a file")
+    line = bad_input_line(capsys, run_args(None, out, "--overwrite"))
+    assert line == f"vampc: error: {out}: exists and is not a folder: choose another --out"
+    assert out.read_text() == "a file"
+
+
+@pytest.mark.parametrize("where", ["cwd", "parent-of-cwd"])
+def test_the_current_folder_is_not_an_output_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], where: str
+) -> None:
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    out = "." if where == "cwd" else ".."
+    line = bad_input_line(capsys, run_args(None, Path(out), "--overwrite"))
+    assert "output folder is the current folder or holds it" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["work"]
+
+
+def test_the_default_folder_is_replaced_whole(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`vampc run` twice just works, and a --no-plots rerun leaves no stale figure."""
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "runs" / "two_link_paper-ibvs"
+    assert main(["run", "-c", "ibvs", "--duration", "0.1", "-q"]) == 0
+    assert sorted(p.stem for p in out.glob("*.png")) == sorted(FIGURES)
+    assert main(["run", "-c", "ibvs", "--duration", "0.05", "--no-plots", "-q"]) == 0
+    assert not list(out.glob("*.png"))
+    metrics = assert_whole_run_folder(out)
+    assert metrics["rows"] == 51
+
+
+def test_the_stored_scenario_is_the_scenario_as_run(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Re-running the run folder's scenario.yaml (no options) gives the same trajectory.csv."""
+    first, again = tmp_path / "first", tmp_path / "again"
+    args = ["run", "-c", "pvfc", "--duration", "0.3", "--no-plots", "-q"]
+    assert main([*args, "--out", str(first)]) == 0
+    stored = load_scenario(first / "scenario.yaml")
+    assert stored.config.controller.name == "pvfc"
+    assert stored.config.simulation.duration_s == 0.3
+    assert main(["run", str(first / "scenario.yaml"), "--no-plots", "-q", "--out", str(again)]) == 0
+    assert (again / "trajectory.csv").read_bytes() == (first / "trajectory.csv").read_bytes()
+    assert (again / "scenario.yaml").read_text() == (first / "scenario.yaml").read_text()
+    assert strict_json((again / "metrics.json").read_text())["controller"] == "pvfc"

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from vampc.errors import ConfigError
-from vampc.sim.log import TRAJECTORY_COLUMNS, Log, read_trajectory_csv
+from vampc.sim.log import (
+    PER_ROW_ATTRIBUTES,
+    RUN_STATUSES,
+    TRAJECTORY_COLUMNS,
+    Log,
+    read_trajectory_csv,
+)
 
 N_ROWS, N_JOINTS, N_FEATURES = 40, 3, 6
 
@@ -108,3 +115,50 @@ def test_reader_accepts_a_run_without_features(tmp_path: Path) -> None:
     assert columns["features_px"].shape == (1, 0)
     np.testing.assert_array_equal(columns["force_world_N"], [[5.0, 6.0, 7.0]])
     np.testing.assert_array_equal(columns["force_command_N"], [8.0])
+
+
+# --------------------------------------------------------------------------------------------------
+# A log cut to its rows done (a run that failed or was interrupted)
+# --------------------------------------------------------------------------------------------------
+
+#: The array attributes of a Log with one value per run, not one per row.
+PER_RUN_ARRAYS = {"force_direction_world", "torque_limit_Nm", "image_lower_px", "image_upper_px"}
+
+
+def test_every_array_of_the_log_is_per_row_or_per_run() -> None:
+    """Log.head cuts PER_ROW_ATTRIBUTES: a new per-row array must be listed there."""
+    log = _log(np.random.default_rng(1))
+    arrays = {
+        f.name for f in dataclasses.fields(Log) if isinstance(getattr(log, f.name), np.ndarray)
+    }
+    assert arrays == set(PER_ROW_ATTRIBUTES) | PER_RUN_ARRAYS
+    assert not set(PER_ROW_ATTRIBUTES) & PER_RUN_ARRAYS
+
+
+@pytest.mark.parametrize("n_rows", [0, 1, 17, N_ROWS])
+def test_head_cuts_every_per_row_array(n_rows: int) -> None:
+    log = _log(np.random.default_rng(2))
+    head = log.head(n_rows)
+    assert head.n_steps == n_rows
+    for name in PER_ROW_ATTRIBUTES:
+        np.testing.assert_array_equal(getattr(head, name), getattr(log, name)[:n_rows])
+        assert not np.shares_memory(getattr(head, name), getattr(log, name)), name
+    for name in PER_RUN_ARRAYS:
+        np.testing.assert_array_equal(getattr(head, name), getattr(log, name))
+    with pytest.raises(ValueError, match="n_rows"):
+        log.head(N_ROWS + 1)
+
+
+def test_a_log_without_rows_writes_the_header_only(tmp_path: Path) -> None:
+    log = _log(np.random.default_rng(3))
+    path = tmp_path / "trajectory.csv"
+    log.head(0).write_csv(path)
+    assert path.read_text(encoding="ascii") == ",".join(log.columns()[0]) + "\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["trajectory.csv"]  # no temporary file left
+    with pytest.raises(ConfigError, match="no rows"):
+        read_trajectory_csv(path)
+
+
+def test_run_statuses() -> None:
+    assert RUN_STATUSES == ("completed", "failed", "interrupted")
+    assert _log(np.random.default_rng(4)).status == "completed"

@@ -22,7 +22,14 @@ from vampc.controllers.base import (
 )
 from vampc.errors import ConfigError, ControllerError, SimulationError, VampcError
 from vampc.scenario.load import Scenario, load_scenario
-from vampc.sim.loop import Log, build_controller, controller_context, simulate
+from vampc.sim.loop import (
+    Log,
+    SimulationFailed,
+    SimulationInterrupted,
+    build_controller,
+    controller_context,
+    simulate,
+)
 from vampc.sim.plant import PinocchioPlant
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -98,12 +105,23 @@ def write_paper_variant(folder: Path, name: str, overrides: dict[str, Any]) -> P
 LOG_ARRAYS = [
     f.name
     for f in dataclasses.fields(Log)
-    if f.name not in ("scenario", "controller", "solve_ms", "wall_time_s", "events")
+    if f.name
+    not in (
+        "scenario",
+        "controller",
+        "solve_ms",
+        "wall_time_s",
+        "events",
+        "status",
+        "reason",
+        "stopped_at_s",
+    )
 ]
 
 
 def assert_logs_bit_identical(a: Log, b: Log) -> None:
     assert (a.scenario, a.controller) == (b.scenario, b.controller)
+    assert (a.status, a.reason, a.stopped_at_s) == (b.status, b.reason, b.stopped_at_s)
     for name in LOG_ARRAYS:
         x, y = getattr(a, name), getattr(b, name)
         assert x.shape == y.shape, name
@@ -474,3 +492,87 @@ def test_log_follows_the_pinocchio_plant(ibvs_log: Log, paper_scenario: Scenario
         np.testing.assert_array_equal(state.tool_position_world_m, ibvs_log.position_world[i])
         np.testing.assert_array_equal(state.contact_force_world_N, ibvs_log.force_world_N[i])
         state = plant.step(ibvs_log.tau_Nm[i], 1e-3)
+
+
+# --------------------------------------------------------------------------------------------------
+# A run that stops early keeps the log of the rows done
+# --------------------------------------------------------------------------------------------------
+
+
+def fail_at(t_fail_s: float, error: BaseException) -> Callable[..., np.ndarray]:
+    """Gravity compensation that raises ``error`` from ``t_fail_s`` on."""
+
+    def torque(obs: Observation, ctx: ControllerContext) -> np.ndarray:
+        if obs.t_s >= t_fail_s - 1e-9:
+            raise error
+        return ctx.robot.gravity_torque(obs.q)
+
+    return torque
+
+
+@pytest.mark.parametrize(
+    ("error", "internal"),
+    [(ControllerError("the controller gave up"), False), (RuntimeError("a bug"), True)],
+    ids=["vampc-error", "internal-error"],
+)
+def test_a_failed_run_carries_the_log_of_the_rows_done(
+    paper_scenario: Scenario, error: BaseException, internal: bool
+) -> None:
+    full = simulate(paper_scenario, scripted(paper_scenario, gravity_compensation), duration_s=0.1)
+    with pytest.raises(SimulationFailed) as info:
+        simulate(paper_scenario, scripted(paper_scenario, fail_at(0.05, error)), duration_s=0.1)
+    failed = info.value
+    assert isinstance(failed, SimulationError)
+    assert failed.__cause__ is error
+    assert failed.internal is internal
+    assert failed.time_s == pytest.approx(0.05)
+    assert str(failed).startswith("t = 0.0500 s: ")
+    log = failed.log
+    assert (log.status, log.stopped_at_s) == ("failed", failed.time_s)
+    assert log.reason == ("RuntimeError: a bug" if internal else "the controller gave up")
+    assert log.n_steps == 50  # the rows before the step that failed
+    assert_logs_bit_identical(log, dataclasses.replace(full.head(50), **_stop_fields(log)))
+
+
+def _stop_fields(log: Log) -> dict[str, Any]:
+    return {"status": log.status, "reason": log.reason, "stopped_at_s": log.stopped_at_s}
+
+
+def test_a_state_that_becomes_non_finite_keeps_the_rows_up_to_it(write_scenario) -> None:
+    scenario = load_scenario(write_scenario({"robot.torque_limit_Nm": 1.0e300}))
+    with pytest.raises(SimulationFailed, match="diverged") as info:
+        simulate(scenario, scripted(scenario, constant([1.0e300, -1.0e300])), duration_s=0.1)
+    log = info.value.log
+    assert log.n_steps >= 1
+    # the last row is the step whose plant step diverged: its state is still finite
+    assert log.t_s[-1] == pytest.approx(info.value.time_s)
+    assert np.all(np.isfinite(log.q)) and np.all(np.isfinite(log.dq))
+
+
+def test_an_interrupted_run_carries_the_log_so_far(paper_scenario: Scenario) -> None:
+    ctrl = scripted(paper_scenario, fail_at(0.02, KeyboardInterrupt()))
+    with pytest.raises(SimulationInterrupted) as info:
+        simulate(paper_scenario, ctrl, duration_s=0.1)
+    assert isinstance(info.value, KeyboardInterrupt)
+    log = info.value.log
+    assert (log.status, log.reason, log.n_steps) == ("interrupted", "interrupted", 20)
+    assert log.stopped_at_s == pytest.approx(0.02) == info.value.time_s
+    assert log.true_features_px.shape == (20, 2) and np.all(np.isfinite(log.true_features_px))
+
+
+def test_a_failure_at_the_first_step_gives_an_empty_log(paper_scenario: Scenario) -> None:
+    ctrl = scripted(paper_scenario, fail_at(0.0, ControllerError("infeasible at once")))
+    with pytest.raises(SimulationFailed) as info:
+        simulate(paper_scenario, ctrl, duration_s=0.1)
+    assert info.value.log.n_steps == 0
+    assert info.value.time_s == 0.0
+
+
+def test_bad_input_before_the_first_step_is_not_a_failed_run(paper_scenario: Scenario) -> None:
+    with pytest.raises(ConfigError) as info:
+        simulate(paper_scenario, "ibvs", duration_s=-1.0)
+    assert not isinstance(info.value, SimulationFailed)
+
+
+def test_a_completed_run_says_so(ibvs_log: Log) -> None:
+    assert (ibvs_log.status, ibvs_log.reason, ibvs_log.stopped_at_s) == ("completed", None, None)

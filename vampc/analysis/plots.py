@@ -40,6 +40,7 @@ from matplotlib.patches import Patch, Polygon, Rectangle
 from matplotlib.ticker import MaxNLocator, ScalarFormatter
 from matplotlib.transforms import blended_transform_factory
 
+from vampc._io import atomic_open
 from vampc.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -146,9 +147,11 @@ def _check_format(fmt: str) -> str:
 
 
 def _save(fig: Figure, path: Path, fmt: str) -> None:
+    """Save a figure atomically (a temporary file renamed into place: never a truncated file)."""
     # No date in the SVG so that the same log gives the same file.
     metadata = {"Date": None} if fmt == "svg" else None
-    fig.savefig(path, format=fmt, dpi=DPI, metadata=metadata)
+    with atomic_open(path, "wb") as f:
+        fig.savefig(f, format=fmt, dpi=DPI, metadata=metadata)
 
 
 def _figure(width_in: float = FIGSIZE_IN[0], height_in: float = FIGSIZE_IN[1]) -> Figure:

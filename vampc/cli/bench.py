@@ -21,7 +21,6 @@ Writes ``DIR/bench.json`` with ``mpc_step_ms: {proxsuite: {median, p95, max}, ip
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
@@ -32,7 +31,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from vampc.cli.common import add_command_parser, add_common_arguments, prepare_output_dir
+from vampc._io import atomic_write_text
+from vampc.cli.common import (
+    EXIT_OK,
+    RunFolder,
+    add_command_parser,
+    add_common_arguments,
+    check_duration,
+    deferred_signals,
+    json_text,
+)
 
 if TYPE_CHECKING:
     from vampc.controllers.mpc.controller import MPCStep
@@ -216,17 +224,29 @@ def _check_targets(name: str, result: dict[str, Any]) -> dict[str, Any]:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """Run ``vampc bench``; returns the exit code (0)."""
-    out = prepare_output_dir(args.out or Path("runs") / "bench")
-    result = run_bench(
-        args.scenario,
-        repeats=args.repeats,
-        ipopt=not args.no_ipopt,
-        controller=args.controller,
-        duration_s=args.duration,
-    )
+    """Run ``vampc bench``; returns the exit code (0).
+
+    The folder is written whole or not at all (:class:`~vampc.cli.common.RunFolder`): a
+    benchmark whose reference run fails or is interrupted writes nothing (exit code 1 or 130).
+    """
+    check_duration(args.duration)
+    # Without --out the default folder is vampc's own: it is replaced whole.
+    with RunFolder(
+        args.out or Path("runs") / "bench", overwrite=args.overwrite or args.out is None
+    ) as folder:
+        result = run_bench(
+            args.scenario,
+            repeats=args.repeats,
+            ipopt=not args.no_ipopt,
+            controller=args.controller,
+            duration_s=args.duration,
+        )
+        with deferred_signals() as received:
+            atomic_write_text(folder.path / "bench.json", json_text(result))
+            out = folder.commit()
+    if received:  # a signal during the final write: it was finished first
+        raise KeyboardInterrupt(f"{received[0]} received")
     path = out / "bench.json"
-    path.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     if not args.quiet:
         prox = result["mpc_step_ms"]["proxsuite"]
         print(f"vampc bench: {result['scenario']}, {result['mpc_calls']} MPC steps -> {path}")
@@ -258,7 +278,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             f"  machine: {result['machine']['cpu']}, {result['machine']['logical_cpus']} CPUs, "
             f"load {statistics.fmean(result['machine']['load_average_1_5_15min'][:1]):.2f}"
         )
-    return 0
+    return EXIT_OK
 
 
 def register(subparsers: Any) -> None:

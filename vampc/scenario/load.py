@@ -194,8 +194,18 @@ class Scenario:
         """A fresh robot model (the plant's own copy)."""
         return _build_robot(self.config, self.path)
 
-    def to_yaml(self) -> str:
-        """The scenario as YAML, with the URDF path made absolute (a run folder's copy)."""
+    def to_yaml(self, *, controller: str | None = None, duration_s: float | None = None) -> str:
+        """The scenario as run, as YAML, with the URDF path made absolute (a run folder's copy).
+
+        Loading the text back (:func:`load_scenario`) and running it gives the same run: the
+        overrides of the command line are written in.
+
+        Args:
+            controller: The controller that ran, written as ``controller.name`` (default: the
+                scenario's).
+            duration_s: The simulated duration that ran, s, written as
+                ``simulation.duration_s`` (default: the scenario's).
+        """
         import json
 
         # ScenarioConfig is a pydantic dataclass made by the ``_frozen`` decorator, which mypy
@@ -203,6 +213,10 @@ class Scenario:
         data = json.loads(json.dumps(dataclasses.asdict(cast(Any, self.config))))
         if self.config.robot.urdf is not None:
             data["robot"]["urdf"] = str(_resolve_urdf(self.config, self.path).resolve())
+        if controller is not None:
+            data["controller"]["name"] = controller
+        if duration_s is not None:
+            data["simulation"]["duration_s"] = float(duration_s)
         return yaml.safe_dump(data, sort_keys=False)
 
     def controller_params(self, name: str) -> Mapping[str, Any]:

@@ -1,24 +1,45 @@
-"""The record of one run (:class:`Log`) and its file, ``trajectory.csv`` (one row per plant step).
+"""The record of one run (:class:`Log`), how it ended, and its file ``trajectory.csv``.
 
 The simulator (:mod:`vampc.sim.loop`) fills a :class:`Log`; metrics, figures and the Meshcat
 replay read it. :data:`TRAJECTORY_COLUMNS` is the one place that names the columns of
-``trajectory.csv``: :meth:`Log.columns` / :meth:`Log.write_csv` write them and
+``trajectory.csv``: :meth:`Log.columns` / :meth:`Log.write_csv` write them (atomically) and
 :func:`read_trajectory_csv` reads them back.
+
+A run ends in one of :data:`RUN_STATUSES` (``Log.status``): ``"completed"``; ``"failed"`` (an
+error after the first step began: :class:`SimulationFailed` carries the log of the rows done);
+``"interrupted"`` (``KeyboardInterrupt``, e.g. Ctrl-C or SIGTERM in the command line:
+:class:`SimulationInterrupted` carries the log so far).
 """
 
 from __future__ import annotations
 
+import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from vampc.errors import ConfigError
+from vampc._io import atomic_open
+from vampc.errors import ConfigError, SimulationError, VampcError
 
-__all__ = ["TRAJECTORY_COLUMNS", "ColumnGroup", "Log", "read_trajectory_csv"]
+__all__ = [
+    "PER_ROW_ATTRIBUTES",
+    "RUN_STATUSES",
+    "TRAJECTORY_COLUMNS",
+    "ColumnGroup",
+    "Log",
+    "RunStatus",
+    "SimulationFailed",
+    "SimulationInterrupted",
+    "read_trajectory_csv",
+]
+
+#: How a run ended: ran to its duration, stopped by an error, or stopped by an interrupt.
+RunStatus = Literal["completed", "failed", "interrupted"]
+RUN_STATUSES: tuple[RunStatus, ...] = ("completed", "failed", "interrupted")
 
 FloatArray = NDArray[np.float64]
 
@@ -63,6 +84,17 @@ TRAJECTORY_COLUMNS: tuple[ColumnGroup, ...] = (
     ColumnGroup("reference_features_px", prefix="sr_", width="features"),
 )
 
+#: The :class:`Log` attributes with one entry per row (first axis); :meth:`Log.head` cuts them.
+#: The other array attributes (``force_direction_world``, ``torque_limit_Nm``, the image
+#: bounds) hold one value per run.
+PER_ROW_ATTRIBUTES: tuple[str, ...] = (
+    *(group.attribute for group in TRAJECTORY_COLUMNS),
+    "force_measured_N",
+    "desired_position_world",
+    "true_features_px",
+    "phase",
+)
+
 
 @dataclass
 class Log:
@@ -93,6 +125,11 @@ class Log:
         solve_ms: Solve times of the controller's optimisation calls, ms.
         wall_time_s: Wall time of the whole loop, s.
         events: Diagnostics reported by the controller (e.g. active slacks), as dicts.
+        status: How the run ended (:data:`RUN_STATUSES`).
+        reason: For a failed or interrupted run, why, in one line (else None).
+        stopped_at_s: For a failed or interrupted run, the simulated time of the step that
+            failed or was interrupted, s (else None); the log holds the rows before it (and, for a
+            state that became non-finite, the row of that step).
     """
 
     scenario: str
@@ -119,6 +156,9 @@ class Log:
     solve_ms: list[float] = field(default_factory=list)
     wall_time_s: float = 0.0
     events: list[dict[str, Any]] = field(default_factory=list)
+    status: RunStatus = "completed"
+    reason: str | None = None
+    stopped_at_s: float | None = None
 
     @property
     def n_steps(self) -> int:
@@ -130,22 +170,94 @@ class Log:
         """Contact force along the command direction, N, (N,)."""
         return self.force_world_N @ self.force_direction_world
 
+    def head(self, n_rows: int) -> Log:
+        """A copy of the log cut to its first ``n_rows`` rows (:data:`PER_ROW_ATTRIBUTES`).
+
+        The per-run attributes, the solve times and the events are copied whole.
+
+        Raises:
+            ValueError: If ``n_rows`` is not in ``[0, n_steps]``.
+        """
+        if not 0 <= n_rows <= self.n_steps:
+            raise ValueError(f"n_rows must be in [0, {self.n_steps}], got {n_rows}")
+        cut = {name: getattr(self, name)[:n_rows].copy() for name in PER_ROW_ATTRIBUTES}
+        return replace(self, **cut, solve_ms=list(self.solve_ms), events=list(self.events))
+
     def columns(self) -> tuple[list[str], FloatArray]:
         """Header and data matrix of ``trajectory.csv`` (:data:`TRAJECTORY_COLUMNS`)."""
         names: list[str] = []
         blocks: list[FloatArray] = []
         for group in TRAJECTORY_COLUMNS:
             values = np.asarray(getattr(self, group.attribute), dtype=float)
-            block = values.reshape(values.shape[0], -1)
+            block = values.reshape(values.shape[0], math.prod(values.shape[1:]))
             names += group.header(block.shape[1])
             blocks.append(block)
         return names, np.column_stack(blocks)
 
     def write_csv(self, path: str | Path) -> None:
         """Write ``trajectory.csv``: one row per plant step, :data:`TRAJECTORY_COLUMNS`, 10
-        significant digits (``%.10g``); :func:`read_trajectory_csv` reads it back."""
+        significant digits (``%.10g``); :func:`read_trajectory_csv` reads it back.
+
+        The file is written atomically (:func:`vampc._io.atomic_open`): it is never left
+        truncated. A log without rows (a run that failed at its first step) gives the header
+        only.
+        """
         names, data = self.columns()
-        np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+        with atomic_open(path, "w", encoding="ascii") as f:
+            np.savetxt(f, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+
+
+def _reason(error: BaseException) -> str:
+    """The one-line message of an error, without the ``t = ... s: `` of a SimulationError."""
+    text = " ".join(str(error).split())  # one line
+    if isinstance(error, SimulationError) and error.time_s is not None:
+        text = text.removeprefix(f"t = {error.time_s:.4f} s: ")
+    if not isinstance(error, VampcError):
+        text = f"{type(error).__name__}: {text}" if text else type(error).__name__
+    return text
+
+
+class SimulationFailed(SimulationError):
+    """A run failed after its first step began; it carries the log of the rows done.
+
+    Raised by :func:`vampc.sim.loop.simulate` ``from`` the original error (``__cause__``): a
+    state that became non-finite, a controller or solver error ("the elastic MPC QP is
+    infeasible"), or any other exception in the loop. ``str(error)`` is
+    ``t = T s: REASON``.
+
+    Attributes:
+        log: The log of the rows done (``status == "failed"``, ``reason``, ``stopped_at_s``).
+        time_s: The simulated time of the step that failed, s.
+        reason: The original error's one-line message (its type first if it is not a
+            :class:`~vampc.errors.VampcError`).
+        internal: True if the original error is not a :class:`~vampc.errors.VampcError` (a bug,
+            not a property of the scenario).
+    """
+
+    def __init__(self, log: Log, time_s: float, cause: BaseException) -> None:
+        self.reason = _reason(cause)
+        self.internal = not isinstance(cause, VampcError)
+        self.log = replace(log, status="failed", reason=self.reason, stopped_at_s=float(time_s))
+        super().__init__(self.reason, time_s=float(time_s))
+
+
+class SimulationInterrupted(KeyboardInterrupt):
+    """A run was interrupted (``KeyboardInterrupt``); it carries the log so far.
+
+    A subclass of :class:`KeyboardInterrupt`, so that code that stops on Ctrl-C still does.
+
+    Attributes:
+        log: The log of the rows done (``status == "interrupted"``).
+        time_s: The simulated time of the step that was interrupted, s.
+        reason: Why, in one line (the interrupt's message, default ``"interrupted"``).
+    """
+
+    def __init__(self, log: Log, time_s: float, cause: BaseException | None = None) -> None:
+        text = " ".join(str(cause).split()) if cause is not None else ""
+        self.reason = text or "interrupted"
+        self.time_s = float(time_s)
+        self.log = replace(log, status="interrupted", reason=self.reason, stopped_at_s=self.time_s)
+        super().__init__(f"t = {self.time_s:.4f} s: {self.reason}")
 
 
 def read_trajectory_csv(path: str | Path) -> dict[str, FloatArray]:

@@ -15,6 +15,12 @@ Per plant step ``i`` (time ``t = i dt``), :func:`simulate` runs these named step
 
 The plant has its own robot model; the controller sees only observations. The same scenario and
 seed give the same log, bit for bit.
+
+A run that fails after its first step began (a non-finite state, a controller or solver error)
+raises :class:`~vampc.sim.log.SimulationFailed` and an interrupted one (``KeyboardInterrupt``)
+:class:`~vampc.sim.log.SimulationInterrupted`; both carry the log of the rows done (``.log``,
+``.time_s``), so that nothing that ran is lost. Bad input found before the first step
+(a bad duration, a controller rate that does not divide the plant rate) raises as itself.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -36,7 +43,7 @@ from vampc.controllers.base import (
 )
 from vampc.errors import ConfigError, ControllerError, SimulationError, VampcError
 from vampc.model.features import FrameStates, PointFeatures
-from vampc.sim.log import Log
+from vampc.sim.log import Log, SimulationFailed, SimulationInterrupted
 from vampc.sim.plant import PinocchioPlant, PlantState
 from vampc.sim.sensors import CameraSensor, ForceSensor
 
@@ -44,7 +51,14 @@ if TYPE_CHECKING:
     from vampc.model.robot import RobotModel
     from vampc.scenario.load import Scenario
 
-__all__ = ["Log", "build_controller", "controller_context", "simulate"]
+__all__ = [
+    "Log",
+    "SimulationFailed",
+    "SimulationInterrupted",
+    "build_controller",
+    "controller_context",
+    "simulate",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -144,11 +158,91 @@ def simulate(
             viewer); it must not modify ``q``.
 
     Returns:
-        The log.
+        The log (``status == "completed"``).
 
     Raises:
-        SimulationError: If the state becomes non-finite.
+        ConfigError: For a bad duration (before the first step).
+        ControllerError: For a controller that cannot run on the scenario (before the first
+            step).
+        SimulationFailed: If the run fails once its first step began (the state becomes
+            non-finite, the controller or its solver fails, ...); a
+            :class:`~vampc.errors.SimulationError` carrying the log of the rows done, raised
+            from the original error.
+        SimulationInterrupted: On ``KeyboardInterrupt`` once the first step began; a
+            :class:`KeyboardInterrupt` carrying the log of the rows done.
     """
+    run = _RunRecord()
+    try:
+        return _simulate(scenario, controller, duration_s, progress, on_step, run)
+    except KeyboardInterrupt as e:
+        if run.log is None:  # nothing ran yet
+            raise
+        raise SimulationInterrupted(run.rows_done(), run.time_s, e) from e
+    except Exception as e:
+        if run.log is None:  # bad input found before the first step
+            raise
+        raise SimulationFailed(run.rows_done(), _failure_time_s(e, run), e) from e
+
+
+@dataclass
+class _RunRecord:
+    """What a run has done so far, to give the log of the rows done if it stops early.
+
+    Attributes:
+        log: The run's log (None until the loop starts).
+        rows: Rows of the log filled in.
+        dt_s: Plant step, s.
+        wall0: ``time.perf_counter()`` at the start of the loop.
+        finish: Fills in what the loop computes after its last step (noise-free features) for a
+            log cut to its rows.
+        bar: The progress bar, if any.
+    """
+
+    log: Log | None = None
+    rows: int = 0
+    dt_s: float = 0.0
+    wall0: float = 0.0
+    finish: Callable[[Log, int], None] | None = None
+    bar: Any = None
+
+    @property
+    def time_s(self) -> float:
+        """The simulated time of the step in progress (the first row not done), s."""
+        return self.rows * self.dt_s
+
+    def rows_done(self) -> Log:
+        """The log cut to its rows done, completed as at the end of a run."""
+        if self.log is None:
+            raise RuntimeError("no run in progress")
+        if self.bar is not None:
+            self.bar.close()
+        log = self.log.head(self.rows)
+        log.wall_time_s = time.perf_counter() - self.wall0
+        log.phase = log.phase.astype(str)
+        log.true_features_px[:] = np.nan
+        if self.finish is not None and self.rows > 0:
+            try:
+                self.finish(log, self.rows)
+            except Exception:  # the run already failed; its log stays usable without them
+                log.true_features_px[:] = np.nan
+        return log
+
+
+def _failure_time_s(error: Exception, run: _RunRecord) -> float:
+    """The simulated time of a failure: the error's own (a SimulationError's) or the step's."""
+    time_s = getattr(error, "time_s", None)
+    return float(time_s) if isinstance(time_s, float | int) else run.time_s
+
+
+def _simulate(
+    scenario: Scenario,
+    controller: Controller | str | None,
+    duration_s: float | None,
+    progress: bool,
+    on_step: Callable[[float, FloatArray], None] | None,
+    run: _RunRecord,
+) -> Log:
+    """The body of :func:`simulate`; records its progress in ``run``."""
     if controller is None or isinstance(controller, str):
         controller = build_controller(scenario, controller)
     controller.reset()
@@ -177,6 +271,13 @@ def simulate(
     s_ref: FloatArray | None = None
     bar = _progress_bar(duration, progress)
     wall0 = time.perf_counter()
+
+    def finish(log: Log, rows: int) -> None:  # noise-free features of the rows done
+        log.true_features_px[:] = _true_features(
+            plant_features, plant_robot, log, rotation_tool[:rows]
+        )
+
+    run.log, run.dt_s, run.wall0, run.finish, run.bar = log, dt, wall0, finish, bar
     for i in range(log.n_steps):
         t = i * dt
         # -- sensors: camera at its frame rate (held), force sensor at its rate (held) --
@@ -204,6 +305,7 @@ def simulate(
         # -- log row: the state at t, the torque applied over [t, t + dt) --
         _log_row(log, i, state, tau, tau_cmd, f_meas, camera.features_px, s_ref)
         rotation_tool[i] = state.tool_rotation_world
+        run.rows = i + 1
         if on_step is not None:
             on_step(t, state.q)
         # -- plant step: forward dynamics with the contact force (Eq. 1), semi-implicit Euler --
@@ -220,7 +322,7 @@ def simulate(
         bar.close()
     log.phase = log.phase.astype(str)
     # Noise-free features for the metrics, after the loop (the controller never sees them).
-    log.true_features_px[:] = _true_features(plant_features, plant_robot, log, rotation_tool)
+    finish(log, log.n_steps)
     return log
 
 

@@ -24,6 +24,7 @@ with warnings.catch_warnings():  # meshcat's server module imports a deprecated 
     from meshcat.servers.tree import SceneTree, find_node, walk
     from meshcat.servers.zmqserver import create_command
 
+from vampc._io import atomic_write_text
 from vampc.viz.errors import ViewerError
 from vampc.viz.scene import build_replay
 
@@ -139,7 +140,7 @@ def replay_html(scenario: Scenario, data: ReplayData, **options: Any) -> str:
 def write_replay_html(
     path: str | Path, scenario: Scenario, data: ReplayData, **options: Any
 ) -> Path:
-    """Write :func:`replay_html` to ``path`` (parent folders are created).
+    """Write :func:`replay_html` to ``path`` (parent folders are created), atomically.
 
     Raises:
         ViewerError: If the file cannot be written.
@@ -148,7 +149,7 @@ def write_replay_html(
     html = replay_html(scenario, data, **options)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(html, encoding="utf-8")
+        atomic_write_text(out, html)
     except OSError as e:
         raise ViewerError(f"{out}: cannot write the HTML replay ({e.strerror or e})") from e
     return out
