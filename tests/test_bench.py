@@ -67,3 +67,18 @@ def test_bench_cli_writes_bench_json(tmp_path: Path) -> None:
     data = json.loads((tmp_path / "bench.json").read_text())
     assert data["mode"] == "rti"  # the default: the SQP to convergence is timed beside it
     assert set(data["mpc_step_ms"]) == {"proxsuite", "proxsuite_sqp_converged"}
+
+
+def test_a_bench_whose_reference_run_fails_writes_nothing_and_exits_1(
+    write_scenario, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """5 N m motors, below the gravity load: the elastic QP becomes infeasible."""
+    path = write_scenario({"robot.torque_limit_Nm": 5.0}, name="weak_motors.yaml")
+    out = tmp_path / "out"
+    args = ["bench", str(path), "--duration", "0.6", "--repeats", "1", "--no-ipopt", "-q"]
+    assert main([*args, "--out", str(out)]) == 1
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vampc: error: the run failed at t = "), lines
+    assert "the elastic MPC QP is infeasible" in lines[0]
+    assert not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".out.lock", "weak_motors.yaml"]

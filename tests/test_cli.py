@@ -529,6 +529,21 @@ def test_a_failed_run_writes_its_log_and_exits_1(
     assert metrics["max_commanded_torque_Nm"] > 0  # metrics of the partial log
 
 
+def test_debug_shows_the_failure_after_writing_the_log(
+    weak_motors: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from vampc.errors import SolverError
+    from vampc.sim.log import SimulationFailed
+
+    monkeypatch.delenv("VAMPC_DEBUG", raising=False)
+    out = tmp_path / "out"
+    args = ["run", str(weak_motors), "--duration", "0.6", "--no-plots", "-q", "--debug"]
+    with pytest.raises(SimulationFailed, match="the elastic MPC QP is infeasible") as info:
+        main([*args, "--out", str(out)])
+    assert isinstance(info.value.__cause__, SolverError)  # the traceback shows the cause
+    assert assert_whole_run_folder(out)["status"] == "failed"
+
+
 def test_a_completed_run_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
     assert main(run_args(None, out)) == 0
@@ -687,6 +702,22 @@ def test_a_killed_run_leaves_the_previous_folder_whole(
     assert main(run_args(None, out, "-c", "pvfc", "--overwrite")) == 0  # cleans up after it
     metrics = assert_whole_run_folder(out)
     assert metrics["controller"] == "pvfc"
+
+
+def test_what_a_killed_command_left_is_cleaned_up(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A staging folder is deleted; a folder renamed away by a swap that was killed half-way
+    (the output folder missing) is put back, then treated as any non-empty folder."""
+    out = tmp_path / "out"
+    assert main(run_args(None, out, "-c", "ibvs")) == 0
+    out.rename(tmp_path / ".out.old-abc123")
+    (tmp_path / ".out.partial-def456").mkdir()
+    (tmp_path / ".out.partial-def456" / "trajectory.csv").write_text("t\n0\n")
+    line = bad_input_line(capsys, run_args(None, out))
+    assert "output folder is not empty" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".out.lock", "out"]
+    assert assert_whole_run_folder(out)["controller"] == "ibvs"
 
 
 def test_a_non_empty_out_is_refused_unless_overwrite(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import stat
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -83,7 +84,8 @@ def test_a_write_that_fails_leaves_no_file_when_there_was_none(tmp_path: Path) -
 
 
 def test_only_whole_file_modes(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="whole files"), atomic_open(tmp_path / "a", "a"):  # type: ignore[arg-type]
+    mode: Any = "a"
+    with pytest.raises(ValueError, match="whole files"), atomic_open(tmp_path / "a", mode):
         pass
     assert _names(tmp_path) == []
 

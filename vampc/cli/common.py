@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import fcntl
+import glob
 import json
 import math
 import os
@@ -290,10 +291,11 @@ class RunFolder:
 
     def _recover(self, parent: Path, name: str) -> None:
         """Clean up after a command on this folder that was killed (we hold the lock)."""
-        olds = sorted(parent.glob(f".{name}.old-*"), key=lambda p: p.stat().st_mtime)
+        pattern = glob.escape(f".{name}.")
+        olds = sorted(parent.glob(f"{pattern}old-*"), key=lambda p: p.stat().st_mtime)
         if olds and not os.path.lexists(parent / name):  # killed between the two renames
             os.rename(olds.pop(), parent / name)
-        for stale in [*olds, *parent.glob(f".{name}.partial-*")]:
+        for stale in [*olds, *parent.glob(f"{pattern}partial-*")]:
             shutil.rmtree(stale, ignore_errors=True)
 
     def _check(self, real: Path) -> None:

@@ -8,8 +8,9 @@ until one of these options is actually used.
 ``vampc run --viz`` replays the run in Meshcat right after the simulation has finished, with the
 animation player's time controls. To also watch the robot *during* the run, start the viewer
 before simulating with :func:`start_run_viewer` and pass its ``on_step(t_s, q)`` to the
-simulator (it streams the robot at ~30 Hz of wall-clock time); this needs a per-step hook in the
-simulator, which ``vampc.sim.loop.simulate`` does not have yet.
+simulator's per-step hook (``vampc.sim.loop.simulate(..., on_step=...)``; it streams the robot
+at ~30 Hz of wall-clock time). A run that fails or is interrupted is not replayed (its files are
+written; ``vampc view`` replays them). The ``--html`` page is written atomically.
 """
 
 from __future__ import annotations
