@@ -429,3 +429,167 @@ def test_full_paper_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert metrics["force_rms_error_N"] is not None
     data = np.loadtxt(out / "trajectory.csv", delimiter=",", skiprows=1)
     assert data.shape[0] == 5001
+
+
+# --------------------------------------------------------------------------------------------------
+# Bad input stops at the door (issue 9): exit 2, one line naming the file, the key and the fix
+# --------------------------------------------------------------------------------------------------
+
+
+def _urdf_case(variant: str, fix: str) -> Any:
+    """A :func:`test_bad_input_stops_at_the_door` case: the scenario's URDF is a broken variant
+    (:data:`urdf_variants.VARIANTS`)."""
+    return pytest.param(variant, {}, "robot.urdf", fix, id=variant)
+
+
+def _case(overrides: dict[str, Any], key: str, fix: str, case: str) -> Any:
+    """A :func:`test_bad_input_stops_at_the_door` case: dotted keys of the paper scenario set."""
+    return pytest.param(None, overrides, key, fix, id=case)
+
+
+@pytest.mark.parametrize(
+    ("urdf_variant", "overrides", "key", "fix"),
+    [
+        _urdf_case("truncated-xml", "the URDF is not well-formed XML"),
+        _urdf_case("no-inertials", "joint 'joint1' moves no mass"),
+        _urdf_case("negative-mass", "link 'link2' has mass -1.0 kg: a mass must be finite"),
+        _urdf_case("indefinite-inertia", "not positive semi-definite"),
+        _urdf_case("continuous", "make it a limited 'revolute' joint, or lock it"),
+        _urdf_case("missing-mesh", "fix the path or add the mesh file"),
+        _case({"simulation.seed": -1}, "simulation.seed", "must be an integer >= 0", "seed"),
+        _case(
+            {"simulation.duration_s": 1e12},
+            "simulation.duration_s",
+            "over the memory budget of 2 GiB",
+            "huge-duration",
+        ),
+        _case(
+            {"simulation.plant_rate_Hz": 1e12},
+            "simulation.plant_rate_Hz",
+            "over the memory budget of 2 GiB",
+            "huge-plant-rate",
+        ),
+        _case(
+            {"controller.params.proposed.horizon_steps": 100000},
+            "controller.params.proposed.horizon_steps",
+            "over the budget of 2 GiB: lower horizon_steps",
+            "huge-horizon",
+        ),
+        _case(
+            {"controller.params.proposed.rate_Hz": 1e6},
+            "controller.params.proposed.rate_Hz",
+            "faster than the plant",
+            "mpc-rate-above-plant",
+        ),
+        _case(
+            {"controller.params.proposed.rate_Hz": 1e6, "simulation.plant_rate_Hz": 1e6},
+            "controller.params.proposed.rate_Hz",
+            "over the budget of 2 GiB: lower rate_Hz or prediction_dt_s",
+            "mpc-rate-qp-size",
+        ),
+        _case(
+            {"metrics.convergence_tolerance_px": float("nan")},
+            "metrics.convergence_tolerance_px",
+            "must be a finite number > 0",
+            "nan-tolerance",
+        ),
+        _case(
+            {"metrics.convergence_tolerance_px": -1.0},
+            "metrics.convergence_tolerance_px",
+            "must be a finite number > 0",
+            "negative-tolerance",
+        ),
+        _case(
+            {"simulation.plant_rate_Hz": 20.0},
+            "simulation.plant_rate_Hz",
+            "slower than camera.frame_rate_Hz",
+            "plant-slower-than-camera",
+        ),
+        _case(
+            {"trajectory.phases.1.to_m": [1.5, 0.4, -3.0], "trajectory.phases.1.end_s": 1.52},
+            "trajectory.phases.1",
+            "behind the camera",
+            "path-behind-camera",
+        ),
+        _case(
+            {"initial_state.q_rad": [1.0471975511965976, -3.5]},
+            "initial_state.q_rad",
+            "outside its position limits",
+            "q0-outside-limits",
+        ),
+        _case(
+            {"robot.gravity_m_s2": [0.0, float("nan"), 0.0]},
+            "robot.gravity_m_s2.1",
+            "must be a number",
+            "nan-gravity",
+        ),
+        _case(
+            {"robot.acceleration_limit_rad_s2": float("nan")},
+            "robot.acceleration_limit_rad_s2",
+            "must be a number",
+            "nan-acceleration-limit",
+        ),
+        _case(
+            {"controller.params.proposed.torque_margin_Nm": 25.0},
+            "controller.params.proposed.torque_margin_Nm",
+            "leaves no room within the torque limits",
+            "torque-margin-25",
+        ),
+    ],
+)
+def test_bad_input_stops_at_the_door(
+    write_scenario,
+    tmp_path: Path,
+    capfd: pytest.CaptureFixture[str],
+    urdf_variant: str | None,
+    overrides: dict[str, Any],
+    key: str,
+    fix: str,
+) -> None:
+    """Each case of issue 9's list: exit 2 and one stderr line (fd level: urdfdom included)."""
+    from urdf_variants import write_variant
+
+    if urdf_variant is not None:
+        overrides = {"robot.urdf": str(write_variant(tmp_path, urdf_variant))}
+    path = write_scenario(overrides, name="bad.yaml")
+    code = main(run_args(path, tmp_path / "out"))
+    out, err = capfd.readouterr()
+    assert code == 2, err
+    assert out == ""
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert err.startswith(f"vampc: error: {path}: key '{key}': "), err
+    assert fix in err, err
+    assert not (tmp_path / "out" / "metrics.json").exists()
+
+
+def test_bad_input_stops_at_the_door_in_a_real_process(write_scenario, tmp_path: Path) -> None:
+    """The real CLI in a fresh process: a URDF that does not parse, urdfdom silent (fd 2)."""
+    from urdf_variants import write_variant
+
+    path = write_scenario(
+        {"robot.urdf": str(write_variant(tmp_path, "truncated-xml"))}, name="bad.yaml"
+    )
+    result = subprocess.run(
+        [sys.executable, "-m", "vampc.cli", "run", str(path), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert result.returncode == 2, result.stderr
+    assert result.stdout == ""
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith(f"vampc: error: {path}: key 'robot.urdf': ")
+    assert "not well-formed XML" in lines[0] and "fix the file" in lines[0]
+
+
+def test_a_duration_option_over_the_memory_budget(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    args = ["run", "--out", str(tmp_path / "out"), "--no-plots", "--duration", "1e12"]
+    assert main(args) == 2
+    out, err = capfd.readouterr()
+    assert out == "" and err.count("\n") == 1, err
+    assert err.startswith("vampc: error: key 'simulation.duration_s': the duration 1e+12 s ")
+    assert "over the memory budget of 2 GiB" in err

@@ -345,3 +345,141 @@ def test_schema_doc_covers_every_config_class_and_field() -> None:
             assert rows, f"{cls.__name__}.{name} is not documented"
             # every row has a meaning (the class docstring documents the attribute)
             assert all(not row.rstrip().endswith("|  |") for row in rows), rows
+
+
+# --------------------------------------------------------------------------------------------------
+# Ranges of every numeric key (issue 9)
+# --------------------------------------------------------------------------------------------------
+
+NAN, INF = math.nan, math.inf
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "match"),
+    [
+        ("simulation.seed", -1, r"must be an integer >= 0 \(numpy seeds are non-negative\)"),
+        ("simulation.duration_s", NAN, r"must be a finite number > 0"),
+        ("simulation.duration_s", INF, r"must be a finite number > 0"),
+        ("metrics.convergence_tolerance_px", NAN, r"must be a finite number > 0, got nan"),
+        ("metrics.convergence_tolerance_px", -1.0, r"must be a finite number > 0, got -1.0"),
+        ("metrics.convergence_tolerance_px", 0.0, r"must be a finite number > 0"),
+        ("robot.gravity_m_s2.1", NAN, r"must be a number, got NaN"),
+        ("robot.gravity_m_s2.1", -INF, r"must be a finite number, got -inf"),
+        ("robot.locked_q_rad.joint1", INF, r"must be a finite number"),
+        ("robot.torque_limit_Nm", 0.0, r"must be a number > 0 \(.inf for no limit\)"),
+        ("robot.torque_limit_Nm", NAN, r"must be a number, got NaN"),
+        ("robot.velocity_limit_rad_s", -1.0, r"must be a number > 0"),
+        ("robot.acceleration_limit_rad_s2", NAN, r"must be a number, got NaN"),
+        ("robot.acceleration_limit_rad_s2", 0.0, r"must be a number > 0"),
+        ("robot.position_lower_rad", NAN, r"must be a number, got NaN"),
+        ("initial_state.q_rad.0", INF, r"must be a finite number"),
+        ("initial_state.dq_rad_s", [0.0, NAN], r"must be a number, got NaN"),
+        ("camera.principal_point_px.0", INF, r"must be a finite number"),
+        ("camera.image_upper_px", [0.0, 720.0], r"must exceed image_lower_px = \[0.0, 0.0\]"),
+        ("camera.eye_to_hand.position_world_m.2", NAN, r"must be a number, got NaN"),
+        ("camera.eye_to_hand.rpy_rad.0", INF, r"must be a finite number"),
+        ("features.points_m.0.0", INF, r"must be a finite number"),
+        ("environment.planes.0.stiffness_N_per_m", -1.0, r"must be >= 0"),
+        ("environment.planes.0.damping_Ns_per_m", NAN, r"must be >= 0"),
+        ("environment.planes.0.point_world_m.0", INF, r"must be a finite number"),
+        ("force_sensor.bias_N", [NAN, 0.0, 0.0], r"must be a number, got NaN"),
+        ("trajectory.phases.0.start_s", -1.0, r"must be >= 0"),
+        ("trajectory.phases.1.end_s", 1.0, r"must be after start_s = 1.5, got 1.0"),
+        ("trajectory.phases.0.from_m.1", INF, r"must be a finite number"),
+        ("trajectory.rpy_rad", [0.0, NAN, 0.0], r"must be a number, got NaN"),
+        ("force_command.segments.0.force_N", -1.0, r"must be >= 0"),
+        ("force_command.segments.0.end_s", 2.0, r"must be after start_s = 2.0"),
+        ("force_command.ramp_s", -0.1, r"must be >= 0"),
+        ("force_command.direction_world.0", NAN, r"must be a number, got NaN"),
+    ],
+)
+def test_every_numeric_key_has_its_range(
+    paper_data: dict[str, Any], key: str, value: Any, match: str
+) -> None:
+    error_key = key
+    if isinstance(value, list) and not key.startswith("camera.image"):  # the element is named
+        error_key = f"{key}.{next(i for i, x in enumerate(value) if math.isnan(x))}"
+    expect_config_error(modified(paper_data, {key: value}), error_key, match)
+
+
+# Fields whose type is a bare number on purpose: position limits (NaN refused, +-inf means "no
+# limit"); the resolution (an integer checked by CameraConfig's validator: > 0).
+_UNBOUNDED_NUMBERS = {
+    ("RobotConfig", "position_lower_rad"),
+    ("RobotConfig", "position_upper_rad"),
+    ("CameraConfig", "resolution_px"),
+}
+
+
+def _leaf_types(tp: Any) -> list[Any]:
+    """The scalar types inside a field type (unions, lists, tuples, dicts; Annotated kept)."""
+    import typing
+
+    origin = typing.get_origin(tp)
+    if origin is typing.Annotated:
+        return [tp]
+    if origin is not None:
+        return [leaf for arg in typing.get_args(tp) for leaf in _leaf_types(arg)]
+    return [tp]
+
+
+def test_no_numeric_field_lacks_a_range() -> None:
+    """Every float field is FiniteNum, PositiveNum, NonNegativeNum or PositiveOrInfNum, every
+    int field NonNegativeInt (or in the short list above): a new field cannot forget its range."""
+    import typing
+
+    from vampc.params import Int, Num
+
+    classes = [
+        getattr(config_module, name)
+        for name in config_module.__all__
+        if dataclasses.is_dataclass(getattr(config_module, name))
+    ]
+    bare = []
+    for cls in classes:
+        hints = typing.get_type_hints(cls, include_extras=True)
+        for f in dataclasses.fields(cls):
+            if (cls.__name__, f.name) in _UNBOUNDED_NUMBERS:
+                continue
+            leaves = _leaf_types(hints[f.name])
+            if any(leaf in (float, int) or leaf == Num or leaf == Int for leaf in leaves):
+                bare.append(f"{cls.__name__}.{f.name}")
+    assert len(classes) >= 15
+    assert bare == [], f"numeric fields without a range: {bare}"
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key", "match"),
+    [
+        (
+            {"simulation.plant_rate_Hz": 20.0},
+            "simulation.plant_rate_Hz",
+            r"20 Hz is slower than camera.frame_rate_Hz = 50 Hz: .*raise plant_rate_Hz or lower "
+            r"camera.frame_rate_Hz",
+        ),
+        (
+            {"force_sensor.rate_Hz": 2000.0},
+            "simulation.plant_rate_Hz",
+            r"1000 Hz is slower than force_sensor.rate_Hz = 2000 Hz",
+        ),
+        (
+            {"controller.params.proposed.rate_Hz": 1e6},
+            "controller.params.proposed.rate_Hz",
+            r"1e\+06 Hz is faster than the plant \(simulation.plant_rate_Hz = 1000 Hz\): .*lower "
+            r"rate_Hz",
+        ),
+    ],
+)
+def test_the_plant_is_at_least_as_fast_as_the_sensors_and_controllers(
+    paper_data: dict[str, Any], overrides: dict[str, Any], key: str, match: str
+) -> None:
+    expect_config_error(modified(paper_data, overrides), key, match)
+
+
+def test_a_controller_rate_of_the_wrong_type_is_left_to_its_parameter_class(
+    paper_data: dict[str, Any],
+) -> None:
+    cfg = parse_scenario_dict(
+        modified(paper_data, {"controller.params.proposed.rate_Hz": "fast"}), file=FILE
+    )
+    assert cfg.controller.params["proposed"]["rate_Hz"] == "fast"

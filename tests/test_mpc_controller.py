@@ -319,3 +319,44 @@ def test_short_closed_loop_on_the_paper_scenario() -> None:
         assert err[-1] < 0.7 * err[0]  # converging
         if name == "proposed":
             assert np.max(np.abs(log.tau_cmd_Nm)) <= 20.0 + 0.5  # between MPC updates: drift
+
+
+@pytest.mark.parametrize("name", ["proposed", "classical"])
+@pytest.mark.parametrize("fixture", ["paper_scenario", "ur5_scenario"])
+def test_the_qp_size_estimate_is_the_size_of_the_qps(
+    request: pytest.FixtureRequest, fixture: str, name: str
+) -> None:
+    """dense_qp_size (the memory budget's count, issue 9) is what SoftQP allocates."""
+    from vampc.controllers.mpc.problem import dense_qp_size
+    from vampc.sim.loop import build_controller
+
+    scenario = request.getfixturevalue(fixture)
+    controller = build_controller(scenario, name)
+    params = controller.params
+    size = dense_qp_size(
+        params,
+        scenario.robot.n,
+        scenario.point_features.dim,
+        torque_and_force=controller.torque_and_force,
+        first_interval_times=len(params.mpc_times_in_first_interval_s()),
+    )
+    qp = controller.solver.qp
+    assert size.hard_variables == qp.n_u
+    assert size.hard_rows == qp.n_rows
+    assert size.variables == qp.n_u + qp.n_slacks
+    assert size.rows == qp.n_rows + qp.n_slacks
+
+
+def test_a_qp_over_the_memory_budget_names_the_parameter(paper_scenario) -> None:
+    from vampc.controllers.mpc.problem import QP_MEMORY_BUDGET_BYTES, check_qp_memory
+
+    fits = check_qp_memory(MPCControllerParams(), 2, 2, torque_and_force=True, rate_Hz=50.0)
+    assert fits.bytes < QP_MEMORY_BUDGET_BYTES
+    for params, rate, key in [
+        (MPCControllerParams(horizon_steps=100000), 50.0, "horizon_steps"),
+        (MPCControllerParams(), 1e6, "rate_Hz"),
+        (MPCControllerParams(force_substeps=100000), 50.0, "force_substeps"),
+    ]:
+        with pytest.raises(ConfigError, match=r"over the budget of 2 GiB") as info:
+            check_qp_memory(params, 2, 2, torque_and_force=True, rate_Hz=rate)
+        assert info.value.key == key

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -337,9 +338,12 @@ def test_missing_file(tmp_path: Path) -> None:
 def test_broken_urdf(tmp_path: Path) -> None:
     urdf = tmp_path / "broken.urdf"
     urdf.write_text('<robot name="broken"><link name=')
-    with pytest.raises(RobotModelError, match=r"broken\.urdf.*cannot parse URDF") as info:
+    with pytest.raises(
+        RobotModelError, match=r"broken\.urdf: the URDF is not well-formed XML \(.* line 1"
+    ) as info:
         RobotModel.from_urdf(urdf, "tool")
     assert info.value.__cause__ is not None
+    assert info.value.argument == "urdf_path"
 
 
 def test_continuous_joint_refused(tmp_path: Path) -> None:
@@ -384,3 +388,59 @@ def test_unknown_example_robot() -> None:
         RobotModel.from_example_robot_data("talos")
     with pytest.raises(RobotModelError, match="supported: panda, ur5"):
         example_robot_data_urdf("kuka")
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "argument", "match"),
+    [
+        ({"gravity_world": (0.0, float("nan"), 0.0)}, "gravity_world", r"gravity_world must be 3"),
+        ({"gravity_world": (0.0, 1.0)}, "gravity_world", r"gravity_world must be 3"),
+        ({"active_joints": ["elbow"]}, "active_joints", r"unknown joint\(s\) \['elbow'\]"),
+        ({"locked_q": {"joint1": 0.1}}, "locked_q", r"no joint is locked"),
+        (
+            {"active_joints": ["joint1"], "locked_q": {"joint2": [0.1, 0.2]}},
+            "locked_q",
+            r"locked_q\['joint2'\] must have 1 value",
+        ),
+        (
+            {"limits": {"torque_limit_Nm": [1.0, 2.0, 3.0]}},
+            "limits.torque_limit_Nm",
+            r"length 2",
+        ),
+        ({"limits": {"torque_limit_Nm": 0.0}}, "limits.torque_limit_Nm", r"must be positive"),
+        (
+            {"limits": {"velocity_limit_rad_s": float("nan")}},
+            "limits.velocity_limit_rad_s",
+            r"NaN",
+        ),
+        (
+            {"limits": {"position_upper_rad": -4.0}},
+            "limits.position_upper_rad",
+            r"position_lower_rad must not exceed position_upper_rad",
+        ),
+        ({"limits": {"bogus": 1.0}}, "limits", r"unknown joint limit key"),
+    ],
+)
+def test_errors_name_the_argument_at_fault(
+    kwargs: dict[str, Any], argument: str, match: str
+) -> None:
+    """The scenario loader maps ``RobotModelError.argument`` onto the scenario key."""
+    with pytest.raises(RobotModelError, match=match) as info:
+        RobotModel.from_urdf(TWO_LINK_URDF, "tool", **kwargs)
+    assert info.value.argument == argument
+    assert str(info.value).startswith(f"{TWO_LINK_URDF}: ")
+
+
+def test_unknown_ee_frame_names_the_argument() -> None:
+    with pytest.raises(RobotModelError, match=r"unknown end-effector frame 'hand'") as info:
+        RobotModel.from_urdf(TWO_LINK_URDF, "hand")
+    assert info.value.argument == "ee_frame"
+
+
+def test_urdf_limits_that_cross_blame_the_file(tmp_path: Path) -> None:
+    urdf = tmp_path / "crossed.urdf"
+    text = TWO_LINK_URDF.read_text().replace('lower="-3.141592653589793"', 'lower="4"', 1)
+    urdf.write_text(text)
+    with pytest.raises(RobotModelError, match=r"joint 'joint1' has lower limit 4.0") as info:
+        RobotModel.from_urdf(urdf, "tool")
+    assert info.value.argument == "urdf_path"

@@ -253,11 +253,8 @@ def test_missing_urdf(write_scenario, tmp_path: Path) -> None:
 def test_urdf_that_does_not_parse(write_scenario, tmp_path: Path, urdf_text: str) -> None:
     (tmp_path / "bad.urdf").write_text(urdf_text, encoding="utf-8")
     path = write_scenario({"robot.urdf": "bad.urdf"})
-    with pytest.raises(ConfigError, match=r"cannot parse URDF") as info:
-        load_scenario(path)
-    assert info.value.file == path.resolve()
-    assert info.value.key in ("robot", "robot.urdf")
-    assert "bad.urdf" in str(info.value)
+    err = expect_load_error(path, "robot.urdf", r"bad\.urdf: the URDF is not well-formed XML")
+    assert "fix the file" in str(err)
 
 
 def test_unknown_ee_frame(write_scenario) -> None:
@@ -266,7 +263,7 @@ def test_unknown_ee_frame(write_scenario) -> None:
         load_scenario(path)
     err = info.value
     assert err.file == path.resolve()
-    assert err.key in ("robot", "robot.ee_frame")
+    assert err.key == "robot.ee_frame"
     assert "tool" in str(err)  # lists the available frames
 
 
@@ -332,17 +329,184 @@ def test_unknown_approach_phase(write_scenario) -> None:
         ),
         (
             {"environment.planes.0.stiffness_N_per_m": -1.0},
-            "environment.planes",
-            r"stiffness",
+            "environment.planes.0.stiffness_N_per_m",
+            r"must be >= 0",
         ),
         ({"trajectory.phases.1.start_s": 2.0}, "trajectory.phases", r"gap"),
         ({"force_command.direction_world": [0.0, 0.0, 0.0]}, "force_command", r"non-zero"),
         ({"robot.acceleration_limit_rad_s2": -1.0}, "robot.acceleration_limit_rad_s2", r"> 0"),
-        ({"robot.torque_limit_Nm": [1.0, 2.0, 3.0]}, "robot", r"torque_limit_Nm"),
+        (
+            {"robot.torque_limit_Nm": [1.0, 2.0, 3.0]},
+            "robot.torque_limit_Nm",
+            r"torque_limit_Nm' must be a scalar or have length 2",
+        ),
         ({"robot.active_joints": ["elbow"]}, "robot.active_joints", r"unknown joint"),
     ],
 )
 def test_inconsistent_values(
     write_scenario, overrides: dict[str, Any], key: str, match: str
 ) -> None:
+    expect_load_error(write_scenario(overrides), key, match)
+
+
+# --------------------------------------------------------------------------------------------------
+# Checks at load (issue 9): robot keys, initial state, run size, desired path
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key", "match"),
+    [
+        ({"robot.ee_frame": "gripper"}, "robot.ee_frame", r"unknown end-effector frame"),
+        ({"robot.locked_q_rad": {"joint1": 0.1}}, "robot.locked_q_rad", r"no joint is locked"),
+        (
+            {"robot.active_joints": ["joint1"], "robot.locked_q_rad": {"joint1": 0.1}},
+            "robot.locked_q_rad",
+            r"locked_q names an active joint 'joint1'",
+        ),
+        (
+            {"robot.position_upper_rad": -4.0},
+            "robot.position_upper_rad",
+            r"position_lower_rad must not exceed position_upper_rad",
+        ),
+    ],
+)
+def test_robot_errors_name_the_robot_key(
+    write_scenario, overrides: dict[str, Any], key: str, match: str
+) -> None:
+    expect_load_error(write_scenario(overrides), key, match)
+
+
+def test_a_joint_that_moves_no_inertia_is_refused_at_load(write_scenario, tmp_path: Path) -> None:
+    """Joint 2's mass sits on its own axis with no inertia: M(q) is singular (not at the door
+    before issue 9: "the state became non-finite")."""
+    urdf = tmp_path / "on_axis.urdf"
+    text = TWO_LINK_URDF.read_text(encoding="utf-8")
+    head, sep, tail = text.partition('<link name="link2">')
+    urdf.write_text(head + sep + tail.replace('<origin xyz="0.4 0 0"', '<origin xyz="0 0 0"', 1))
+    path = write_scenario({"robot.urdf": str(urdf)})
+    err = expect_load_error(path, "robot.urdf", r"mass matrix M\(q\) is singular")
+    assert "joint 'joint2'" in str(err)
+    assert "<inertial> with mass and inertia about its axis" in str(err)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key", "match"),
+    [
+        (
+            {"initial_state.q_rad": [1.0471975511965976, -3.5]},
+            "initial_state.q_rad",
+            r"joint 'joint2' starts at -3.5 rad, outside its position limits \[-3.14159, 3.14159\]"
+            r" rad: start inside the limits",
+        ),
+        (
+            {"robot.position_upper_rad": [1.0, 3.0]},  # q1(0) = pi/3 > 1.0
+            "initial_state.q_rad",
+            r"joint 'joint1' starts at 1.0472 rad, outside its position limits",
+        ),
+        (
+            {"initial_state.dq_rad_s": [0.0, 12.0]},
+            "initial_state.dq_rad_s",
+            r"joint 'joint2' starts at 12 rad/s, beyond its velocity limit 10 rad/s",
+        ),
+    ],
+)
+def test_initial_state_outside_the_joint_limits(
+    write_scenario, overrides: dict[str, Any], key: str, match: str
+) -> None:
+    """Before issue 9 an initial q outside the limits said only "QP infeasible"."""
+    expect_load_error(write_scenario(overrides), key, match)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [
+        ({"simulation.duration_s": 1e12}, "simulation.duration_s"),
+        ({"simulation.plant_rate_Hz": 1e12}, "simulation.plant_rate_Hz"),
+        # both above the defaults (5 s, 1000 Hz): the one farther above is named
+        (
+            {"simulation.duration_s": 4000.0, "simulation.plant_rate_Hz": 2000.0},
+            "simulation.duration_s",
+        ),
+        (
+            {"simulation.duration_s": 10.0, "simulation.plant_rate_Hz": 1e6},
+            "simulation.plant_rate_Hz",
+        ),
+    ],
+)
+def test_a_log_over_the_memory_budget_is_refused_before_allocating(
+    write_scenario, overrides: dict[str, Any], key: str
+) -> None:
+    """Before issue 9: a MemoryError (an internal error) or a run that never ends."""
+    expect_load_error(
+        write_scenario(overrides),
+        key,
+        r"log rows of 320 bytes, about .* GiB, over the memory budget of 2 GiB \(at most "
+        r"6.71e\+06 rows\): shorten simulation.duration_s or lower simulation.plant_rate_Hz",
+    )
+
+
+def test_log_bytes_per_row_covers_the_log(paper_scenario: Scenario, ur5_scenario: Scenario) -> None:
+    """The estimate of the budget is what a run's log holds per plant step (and a bit more)."""
+    from vampc.scenario.load import log_bytes_per_row
+    from vampc.sim.loop import simulate
+
+    for scenario in (paper_scenario, ur5_scenario):
+        log = simulate(scenario, "ibvs", duration_s=0.01)
+        rows = log.t_s.shape[0]
+        held = sum(
+            value.nbytes
+            for value in vars(log).values()
+            if isinstance(value, np.ndarray) and value.shape[:1] == (rows,)
+        )
+        estimate = log_bytes_per_row(scenario.robot.n, scenario.point_features.dim)
+        assert held / rows <= estimate <= held / rows + 8 * 9  # + the tool rotation per step
+
+
+def test_checked_duration(paper_scenario: Scenario) -> None:
+    assert paper_scenario.checked_duration() == 5.0
+    assert paper_scenario.checked_duration(0.25) == 0.25
+    with pytest.raises(ConfigError, match=r"duration must be > 0, got -1.0") as info:
+        paper_scenario.checked_duration(-1.0)
+    assert info.value.key == "simulation.duration_s"
+    with pytest.raises(ConfigError, match=r"the duration 1e\+12 s at 1000 Hz .* budget") as info:
+        paper_scenario.checked_duration(1e12)
+    assert info.value.key == "simulation.duration_s"
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key", "match"),
+    [
+        pytest.param(
+            # a quick move behind the camera, held after the path's end (the run goes on)
+            {"trajectory.phases.1.to_m": [1.5, 0.4, -3.0], "trajectory.phases.1.end_s": 1.52},
+            "trajectory.phases.1",
+            r"the desired path puts feature point 0 behind the camera at t = 1.520 s "
+            r"\(desired position \[1.5, 0.4, -3.0\] m\), depth -1 m: keep the path in front",
+            id="behind-camera-after-a-move",
+        ),
+        pytest.param(
+            {
+                "trajectory.phases.0.from_m": [1.5, 0.4, -3.0],
+                "trajectory.phases.1.from_m": [1.5, 0.4, -3.0],
+                "trajectory.phases.1.to_m": [1.5, 0.4, -3.0],
+            },
+            "trajectory.phases.0",
+            r"behind the camera at t = 0.000 s .*depth -1 m",
+            id="behind-camera-from-the-start",
+        ),
+        pytest.param(
+            {"trajectory.phases.1.to_m": [1.5, -1.5, 0.0]},
+            "trajectory.phases.1",
+            r"the desired features leave the image at t = \d\.\d+ s .*point 0 of 1 at \(750.0, "
+            r"-\d+\.\d\) px, bounds \[0.0, 0.0\] to \[1280.0, 720.0\] px: keep the path in the "
+            r"camera's view",
+            id="leaves-the-image",
+        ),
+    ],
+)
+def test_desired_path_checked_at_load(
+    write_scenario, overrides: dict[str, Any], key: str, match: str
+) -> None:
+    """Before issue 9 a path behind the camera ran to the end, targets at (-1500, -400) px."""
     expect_load_error(write_scenario(overrides), key, match)

@@ -62,10 +62,18 @@ class RobotModelError(VampcError):
 
     Attributes:
         source: The URDF path or robot name involved, if any.
+        argument: The argument of :meth:`~vampc.model.robot.RobotModel.from_urdf` at fault, if
+            known: ``"urdf_path"`` (the file itself), ``"ee_frame"``, ``"active_joints"``,
+            ``"locked_q"``, ``"gravity_world"`` or ``"limits.<key>"`` (``limits.torque_limit_Nm``).
+            The scenario loader maps it onto the scenario key (``robot.urdf``, ...).
     """
 
-    def __init__(self, message: str, *, source: str | Path | None = None) -> None:
+    def __init__(
+        self, message: str, *, source: str | Path | None = None, argument: str | None = None
+    ) -> None:
         self.source = None if source is None else str(source)
+        self.argument = argument
+        self.reason = message
         super().__init__(f"{self.source}: {message}" if self.source else message)
 
 

@@ -29,11 +29,14 @@ from vampc.errors import ConfigError
 
 __all__ = [
     "Bool",
+    "FiniteNum",
     "Int",
+    "NonNegativeInt",
     "NonNegativeNum",
     "Num",
     "PositiveInt",
     "PositiveNum",
+    "PositiveOrInfNum",
     "config_error",
     "nested_dataclass",
     "params_dataclass",
@@ -53,6 +56,16 @@ Num = Annotated[float, Field(strict=True), AfterValidator(_check_not_nan)]
 Int = Annotated[int, Field(strict=True)]
 #: An integer >= 1 (horizons, iteration caps, sub-step counts).
 PositiveInt = Annotated[int, Field(strict=True, ge=1)]
+
+
+def _check_non_negative_int(value: int) -> int:
+    if value < 0:
+        raise ValueError(f"must be an integer >= 0 (numpy seeds are non-negative), got {value}")
+    return value
+
+
+#: An integer >= 0 (random seeds: numpy's generators take no negative seed).
+NonNegativeInt = Annotated[int, Field(strict=True), AfterValidator(_check_non_negative_int)]
 #: ``true`` or ``false``, never a number or a string.
 Bool = Annotated[bool, Field(strict=True)]
 
@@ -69,10 +82,28 @@ def _check_non_negative(value: float) -> float:
     return value
 
 
+def _check_finite(value: float) -> float:
+    _check_not_nan(value)
+    if not math.isfinite(value):
+        raise ValueError(f"must be a finite number, got {value}")
+    return value
+
+
+def _check_positive_or_inf(value: float) -> float:
+    _check_not_nan(value)
+    if not value > 0.0:
+        raise ValueError(f"must be a number > 0 (.inf for no limit), got {value}")
+    return value
+
+
+#: A finite number (positions, orientations, vectors): NaN and +-inf refused.
+FiniteNum = Annotated[float, Field(strict=True), AfterValidator(_check_finite)]
 #: A finite number > 0 (rates, durations, gains that must not vanish).
 PositiveNum = Annotated[float, Field(strict=True), AfterValidator(_check_positive)]
 #: A finite number >= 0 (noise levels, weights, tolerances).
 NonNegativeNum = Annotated[float, Field(strict=True), AfterValidator(_check_non_negative)]
+#: A number > 0 or ``+inf`` (limits, where ``.inf`` means "no limit"); NaN refused.
+PositiveOrInfNum = Annotated[float, Field(strict=True), AfterValidator(_check_positive_or_inf)]
 
 _CONFIG = ConfigDict(extra="forbid")
 _TYPE_TAGS = frozenset({"float", "int", "str", "bool", "none", "list", "dict", "tuple"})

@@ -262,7 +262,7 @@ def make_controller(
     Raises:
         ControllerError: For an unknown name (the message lists the known ones).
         ConfigError: For unknown or bad parameters, or parameters that do not fit the context
-            (key ``controller.params.<key>``).
+            (key ``controller.params.<key>``), e.g. a ``rate_Hz`` above the plant rate.
     """
     _load_builtin_controllers()
     if name not in CONTROLLERS:
@@ -271,6 +271,16 @@ def make_controller(
         )
     cls = CONTROLLERS[name]
     parsed: Any = parse_params(cls.Params, params, where="controller.params")
+    rate = getattr(parsed, "rate_Hz", None)
+    if rate is not None and rate > context.plant_rate_Hz:
+        # Before the controller allocates anything for that rate (MPC force sub-steps).
+        raise ConfigError(
+            f"{rate:g} Hz is faster than the plant (simulation.plant_rate_Hz = "
+            f"{context.plant_rate_Hz:g} Hz): a controller runs at most at the plant rate; "
+            "lower rate_Hz",
+            key="controller.params.rate_Hz",
+            value=rate,
+        )
     try:
         return cls(context, parsed)
     except ConfigError as e:

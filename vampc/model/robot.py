@@ -35,6 +35,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from vampc.errors import RobotModelError
+from vampc.model.urdf import build_model_quietly, validate_urdf
 
 __all__ = [
     "SUPPORTED_EXAMPLE_ROBOTS",
@@ -123,16 +124,21 @@ class JointLimits:
                     f"joint limits must be 1-D arrays of one common length, got {shapes}"
                 )
             if np.isnan(array).any():
-                raise RobotModelError(f"joint limit '{key}' contains NaN: {array}")
+                raise RobotModelError(
+                    f"joint limit '{key}' contains NaN: {array}", argument=f"limits.{key}"
+                )
             object.__setattr__(self, key, array)
         if np.any(arrays["position_lower_rad"] > arrays["position_upper_rad"]):
             raise RobotModelError(
                 "position_lower_rad must not exceed position_upper_rad, got "
-                f"{arrays['position_lower_rad']} > {arrays['position_upper_rad']}"
+                f"{arrays['position_lower_rad']} > {arrays['position_upper_rad']}",
+                argument="limits.position_lower_rad",
             )
         for key in ("velocity_limit_rad_s", "torque_limit_Nm"):
             if np.any(arrays[key] <= 0.0):
-                raise RobotModelError(f"'{key}' must be positive, got {arrays[key]}")
+                raise RobotModelError(
+                    f"'{key}' must be positive, got {arrays[key]}", argument=f"limits.{key}"
+                )
 
     @property
     def n(self) -> int:
@@ -187,6 +193,7 @@ class JointLimits:
             raise RobotModelError(
                 f"unknown joint limit key(s) {unknown}; expected any of {list(_LIMIT_KEYS)}",
                 source=source,
+                argument="limits",
             )
         values = {key: np.array(getattr(self, key)) for key in _LIMIT_KEYS}
         for key, value in overrides.items():
@@ -197,6 +204,7 @@ class JointLimits:
                     f"joint limit '{key}' must be a number or a sequence of {self.n} numbers, "
                     f"got {value!r}",
                     source=source,
+                    argument=f"limits.{key}",
                 ) from e
             if array.ndim == 0:
                 array = np.full(self.n, float(array))
@@ -205,12 +213,16 @@ class JointLimits:
                     f"joint limit '{key}' must be a scalar or have length {self.n}, "
                     f"got shape {array.shape}",
                     source=source,
+                    argument=f"limits.{key}",
                 )
             values[key] = array
         try:
             return JointLimits(**values)
         except RobotModelError as e:
-            raise RobotModelError(str(e), source=source) from e
+            argument = e.argument
+            if argument == "limits.position_lower_rad" and "position_lower_rad" not in overrides:
+                argument = "limits.position_upper_rad"  # the override that crossed the other
+            raise RobotModelError(e.reason, source=source, argument=argument) from e
 
 
 # --------------------------------------------------------------------------------------------
@@ -359,6 +371,7 @@ class RobotModel:
                 f"joint(s): {', '.join(bad)}. Lock them with active_joints, or use limited "
                 "'revolute' joints instead of 'continuous' ones",
                 source=source,
+                argument="active_joints",
             )
         self.model = model
         self.data = model.createData()
@@ -369,17 +382,28 @@ class RobotModel:
                 f"unknown end-effector frame {ee_frame!r}; available frames: "
                 f"{_listed_frames(model)}",
                 source=source,
+                argument="ee_frame",
             )
         self.ee_frame: str = ee_frame
         self.ee_frame_id: int = int(model.getFrameId(ee_frame))
         if isinstance(limits, JointLimits):
             if limits.n != self.n:
                 raise RobotModelError(
-                    f"limits are for {limits.n} joints, the model has {self.n}", source=source
+                    f"limits are for {limits.n} joints, the model has {self.n}",
+                    source=source,
+                    argument="limits",
                 )
             self.limits = limits
         else:
-            self.limits = JointLimits.from_model(model).with_overrides(limits, source=source)
+            try:
+                from_urdf = JointLimits.from_model(model)
+            except RobotModelError as e:
+                raise RobotModelError(
+                    f"the URDF's joint limits are inconsistent: {e}",
+                    source=source,
+                    argument="urdf_path",
+                ) from e
+            self.limits = from_urdf.with_overrides(limits, source=source)
         self._zeros = np.zeros(self.n)
 
     # ---------------------------------------------------------------- construction
@@ -422,27 +446,33 @@ class RobotModel:
         """
         path = Path(urdf_path)
         if not path.is_file():
-            raise RobotModelError("URDF file not found", source=path)
+            raise RobotModelError("URDF file not found", source=path, argument="urdf_path")
         try:
-            full = pin.buildModelFromUrdf(str(path))
-        except Exception as e:  # Pinocchio raises ValueError / RuntimeError
-            raise RobotModelError(f"cannot parse URDF: {e}", source=path) from e
-
-        gravity = np.asarray(gravity_world, dtype=np.float64)
+            gravity = np.asarray(gravity_world, dtype=np.float64)
+        except (TypeError, ValueError):
+            gravity = np.full(1, np.nan)
         if gravity.shape != (3,) or not np.all(np.isfinite(gravity)):
             raise RobotModelError(
-                f"gravity_world must be 3 finite numbers, got {gravity_world!r}", source=path
+                f"gravity_world must be 3 finite numbers, got {gravity_world!r}",
+                source=path,
+                argument="gravity_world",
             )
-
-        model = cls._reduce(full, path, active_joints, locked_q)
-        model.gravity = pin.Motion(gravity, np.zeros(3))
-
         if package_dirs is None:
             dirs: list[str | Path] = []
         elif isinstance(package_dirs, str | Path):
             dirs = [package_dirs]
         else:
             dirs = list(package_dirs)
+        if isinstance(active_joints, str):
+            active_joints = [active_joints]
+
+        # The URDF is checked in Python first (one message per problem, naming the link or
+        # joint); Pinocchio's parse then cannot print (urdfdom's output becomes the error).
+        validate_urdf(path, active_joints=active_joints, package_dirs=dirs)
+        full = build_model_quietly(path)
+
+        model = cls._reduce(full, path, active_joints, locked_q)
+        model.gravity = pin.Motion(gravity, np.zeros(3))
         return cls(
             model, ee_frame, limits=limits, urdf_path=path, package_dirs=dirs, locked_q=locked_q
         )
@@ -462,6 +492,7 @@ class RobotModel:
                     f"locked_q names {sorted(locked_q)} but no joint is locked "
                     "(active_joints is None)",
                     source=path,
+                    argument="locked_q",
                 )
             return full
         if isinstance(active_joints, str):
@@ -471,6 +502,7 @@ class RobotModel:
             raise RobotModelError(
                 f"unknown joint(s) {unknown} in active_joints; joints: {', '.join(all_joints)}",
                 source=path,
+                argument="active_joints",
             )
         locked = [name for name in all_joints if name not in set(active_joints)]
         q_ref = pin.neutral(full)
@@ -480,12 +512,15 @@ class RobotModel:
                 raise RobotModelError(
                     f"locked_q names {what} {name!r}; locked joints: {', '.join(locked)}",
                     source=path,
+                    argument="locked_q",
                 )
             joint = full.joints[full.getJointId(name)]
             array = np.atleast_1d(np.asarray(value, dtype=np.float64))
             if array.shape != (joint.nq,):
                 raise RobotModelError(
-                    f"locked_q[{name!r}] must have {joint.nq} value(s), got {value!r}", source=path
+                    f"locked_q[{name!r}] must have {joint.nq} value(s), got {value!r}",
+                    source=path,
+                    argument="locked_q",
                 )
             q_ref[joint.idx_q : joint.idx_q + joint.nq] = array
         if not locked:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, cast
@@ -21,7 +22,7 @@ import pinocchio as pin
 import yaml
 from numpy.typing import NDArray
 
-from vampc.errors import ConfigError, RobotModelError, VampcError
+from vampc.errors import CameraError, ConfigError, RobotModelError, VampcError
 from vampc.model.camera import CameraIntrinsics, PinholeCamera
 from vampc.model.contact import ContactPlane, Environment
 from vampc.model.features import PointFeatures
@@ -30,16 +31,34 @@ from vampc.model.robot import RobotModel
 from vampc.scenario.schema import ScenarioConfig, parse_scenario_dict
 
 __all__ = [
+    "LOG_MEMORY_BUDGET_BYTES",
     "SCENARIO_DIR",
     "Scenario",
     "default_scenario_path",
     "load_scenario",
+    "log_bytes_per_row",
     "resolve_scenario",
     "scenario_from_config",
     "shipped_scenarios",
 ]
 
 FloatArray = NDArray[np.float64]
+
+#: Memory the log of one run may take, bytes (2 GiB): ``duration_s * plant_rate_Hz`` rows of
+#: :func:`log_bytes_per_row` each are checked against it before anything is allocated.
+LOG_MEMORY_BUDGET_BYTES = 2 * 1024**3
+#: Most times at which the desired path is checked at load (camera frames, or fewer).
+_MAX_PATH_SAMPLES = 10_000
+# Smallest eigenvalue of M(q0), relative to its largest, below which M counts as singular.
+_MASS_MATRIX_RTOL = 1e-12
+# A from_urdf argument named by a RobotModelError -> the scenario key it comes from.
+_ROBOT_KEYS = {
+    "ee_frame": "robot.ee_frame",
+    "active_joints": "robot.active_joints",
+    "locked_q": "robot.locked_q_rad",
+    "gravity_world": "robot.gravity_m_s2",
+    "limits": "robot",
+}
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
 _PACKAGED_SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
@@ -98,6 +117,57 @@ def _transform(
     out[:3, :3] = pin.rpy.rpyToMatrix(*rpy_rad)
     out[:3, 3] = position
     return out
+
+
+def log_bytes_per_row(n_joints: int, n_feature_coordinates: int) -> int:
+    """Memory of one plant step of a run's log, bytes (float64 and one pointer per value).
+
+    The :class:`~vampc.sim.log.Log` arrays (time; q, dq, applied and commanded torques, n each;
+    true and measured force, F_d, position, desired position; measured, desired, reference and
+    true features, 2k each; the phase) and the simulator's tool rotation per step (9).
+
+    Args:
+        n_joints: n.
+        n_feature_coordinates: 2k.
+    """
+    values = 1 + 4 * n_joints + 3 + 3 + 1 + 3 + 3 + 4 * n_feature_coordinates + 1 + 9
+    return 8 * values
+
+
+def _check_log_size(
+    duration_s: float,
+    plant_rate_Hz: float,
+    n_joints: int,
+    n_feature_coordinates: int,
+    *,
+    file: Path | None,
+) -> None:
+    """Refuse a run whose log would not fit :data:`LOG_MEMORY_BUDGET_BYTES` (before allocating).
+
+    Raises:
+        ConfigError: Naming ``simulation.duration_s`` or ``simulation.plant_rate_Hz`` (the one
+            farther above its default, 5 s and 1000 Hz), the estimate and the budget.
+    """
+    rows = duration_s * plant_rate_Hz + 1.0
+    per_row = log_bytes_per_row(n_joints, n_feature_coordinates)
+    needed = rows * per_row
+    if needed <= LOG_MEMORY_BUDGET_BYTES:
+        return
+    key = (
+        "simulation.plant_rate_Hz"
+        if plant_rate_Hz / 1000.0 > duration_s / 5.0
+        else "simulation.duration_s"
+    )
+    budget_gib = LOG_MEMORY_BUDGET_BYTES / 1024**3
+    raise ConfigError(
+        f"{duration_s:g} s at {plant_rate_Hz:g} Hz is {rows:.3g} log rows of {per_row} bytes, "
+        f"about {needed / 1024**3:.3g} GiB, over the memory budget of {budget_gib:g} GiB "
+        f"(at most {LOG_MEMORY_BUDGET_BYTES // per_row:.3g} rows): shorten "
+        "simulation.duration_s or lower simulation.plant_rate_Hz",
+        file=file,
+        key=key,
+        value=duration_s if key.endswith("duration_s") else plant_rate_Hz,
+    )
 
 
 def _per_joint(value: float | list[float], n: int, key: str, file: Path | None) -> FloatArray:
@@ -194,6 +264,32 @@ class Scenario:
         """A fresh robot model (the plant's own copy)."""
         return _build_robot(self.config, self.path)
 
+    def checked_duration(self, duration_s: float | None = None) -> float:
+        """The duration of a run, s: ``duration_s`` (e.g. ``--duration``) or the scenario's.
+
+        Args:
+            duration_s: A duration, s, or None for ``simulation.duration_s`` (checked at load).
+
+        Raises:
+            ConfigError: If ``duration_s`` is not a finite number > 0, or the run's log would not
+                fit :data:`LOG_MEMORY_BUDGET_BYTES` (key ``simulation.duration_s``).
+        """
+        sim = self.config.simulation
+        if duration_s is None:
+            return sim.duration_s
+        duration = float(duration_s)
+        if not (math.isfinite(duration) and duration > 0):
+            raise ConfigError(f"duration must be > 0, got {duration}", key="simulation.duration_s")
+        try:
+            _check_log_size(
+                duration, sim.plant_rate_Hz, self.robot.n, self.point_features.dim, file=None
+            )
+        except ConfigError as e:
+            raise ConfigError(
+                f"the duration {e.reason}", key="simulation.duration_s", value=duration
+            ) from e
+        return duration
+
     def to_yaml(self) -> str:
         """The scenario as YAML, with the URDF path made absolute (a run folder's copy)."""
         import json
@@ -241,6 +337,7 @@ def _build_robot(config: ScenarioConfig, file: Path | None) -> RobotModel:
         if getattr(rc, key) is not None
     }
     kwargs["limits"] = limits or None
+    source_key = "robot.urdf" if rc.urdf is not None else "robot.example_robot_data"
     try:
         if rc.urdf is not None:
             if rc.ee_frame is None:
@@ -249,17 +346,132 @@ def _build_robot(config: ScenarioConfig, file: Path | None) -> RobotModel:
         return RobotModel.from_example_robot_data(str(rc.example_robot_data), rc.ee_frame, **kwargs)
     except ConfigError:
         raise
-    except VampcError as e:
-        text = str(e)
-        if "frame" in text:
-            key = "robot.ee_frame"
-        elif "joint" in text and (rc.active_joints or rc.locked_q_rad):
-            key = "robot.active_joints"
-        elif "limit" in text:
-            key = "robot"
+    except RobotModelError as e:
+        argument = e.argument or "urdf_path"
+        if argument.startswith("limits."):
+            key = "robot." + argument.removeprefix("limits.")
         else:
-            key = "robot.urdf" if rc.urdf is not None else "robot.example_robot_data"
-        raise ConfigError(text, file=file, key=key) from e
+            key = _ROBOT_KEYS.get(argument, source_key)
+        raise ConfigError(str(e), file=file, key=key) from e
+    except VampcError as e:
+        raise ConfigError(str(e), file=file, key=source_key) from e
+
+
+def _check_initial_state(
+    robot: RobotModel, q0: FloatArray, dq0: FloatArray, file: Path | None
+) -> None:
+    """The initial state lies within the joint limits and M(q0) is positive definite.
+
+    Raises:
+        ConfigError: Naming ``initial_state.q_rad`` / ``initial_state.dq_rad_s`` (the joint,
+            its value and its limits), or the robot's source for a singular mass matrix (a joint
+            that moves no inertia: the dynamics of Eq. 1 cannot be solved for ddq).
+    """
+    limits = robot.limits
+    lower, upper = limits.position_lower_rad, limits.position_upper_rad
+    for j in np.flatnonzero((q0 < lower) | (q0 > upper)):
+        raise ConfigError(
+            f"joint '{robot.joint_names[j]}' starts at {q0[j]:g} rad, outside its position limits "
+            f"[{lower[j]:g}, {upper[j]:g}] rad: start inside the limits (or change "
+            "robot.position_lower_rad / robot.position_upper_rad)",
+            file=file,
+            key="initial_state.q_rad",
+        )
+    v_max = limits.velocity_limit_rad_s
+    for j in np.flatnonzero(np.abs(dq0) > v_max):
+        raise ConfigError(
+            f"joint '{robot.joint_names[j]}' starts at {dq0[j]:g} rad/s, beyond its velocity "
+            f"limit {v_max[j]:g} rad/s: start within the limit (or change "
+            "robot.velocity_limit_rad_s)",
+            file=file,
+            key="initial_state.dq_rad_s",
+        )
+    mass = robot.mass_matrix(q0)
+    eigenvalues, vectors = np.linalg.eigh(mass)
+    if not (
+        np.all(np.isfinite(eigenvalues))
+        and eigenvalues[0] > _MASS_MATRIX_RTOL * max(float(eigenvalues[-1]), 1e-300)
+    ):
+        joint = robot.joint_names[int(np.argmax(np.abs(vectors[:, 0])))]
+        source_key = "robot.urdf" if robot.urdf_path is not None else "robot"
+        raise ConfigError(
+            f"the joint-space mass matrix M(q) is singular at the initial state (smallest "
+            f"eigenvalue {eigenvalues[0]:.3g}, mostly joint '{joint}'): the links that joint "
+            f"'{joint}' moves need an <inertial> with mass and inertia "
+            "about its axis",
+            file=file,
+            key=source_key,
+        )
+
+
+def _check_desired_path(scenario: Scenario, file: Path | None) -> None:
+    """The desired path stays in front of the camera and its image inside the image bounds.
+
+    s_d is sampled at the camera frames from the path's start to the end of the run or of the
+    path, whichever is later (at most ``_MAX_PATH_SAMPLES`` times), and at every phase's start
+    and end.
+
+    Raises:
+        ConfigError: Naming ``trajectory.phases.<i>`` (the phase at the first bad time), the
+            time, the point and its depth or pixels, and the image bounds.
+    """
+    path = scenario.path_reference
+    config = scenario.config
+    start = path.start_s
+    end = max(path.end_s, config.simulation.duration_s)
+    step = max(1.0 / config.camera.frame_rate_Hz, (end - start) / _MAX_PATH_SAMPLES)
+    count = math.floor((end - start) / step) + 1
+    ends = [t for ph in path.phases for t in (ph.start_s, ph.end_s)]
+    times = np.unique(np.concatenate([start + step * np.arange(count), ends, [end]]))
+    index = {ph.name: i for i, ph in enumerate(path.phases)}
+    k = scenario.point_features.n_points
+    lower, upper = scenario.image_lower_px, scenario.image_upper_px
+    for t in times:
+        t = float(t)
+        key = f"trajectory.phases.{index[path.phase_name(t)]}"
+        where = f"at t = {t:.3f} s (desired position {np.round(path.position(t), 4).tolist()} m)"
+        depths = _desired_depths(scenario, t)
+        if depths is not None and np.any(depths <= 0.0):
+            j = int(np.argmax(depths <= 0.0))
+            raise ConfigError(
+                f"the desired path puts feature point {j} behind the camera {where}, depth "
+                f"{depths[j]:.4g} m: keep the path in front of the camera",
+                file=file,
+                key=key,
+            )
+        try:
+            s_d = scenario.desired_features(t)
+        except CameraError as e:
+            raise ConfigError(
+                f"the desired path cannot be seen {where}: {e}: keep the path in front of "
+                "the camera",
+                file=file,
+                key=key,
+            ) from e
+        outside = np.flatnonzero((s_d < lower) | (s_d > upper))
+        if outside.size:
+            j = int(outside[0]) // 2
+            bounds = f"{lower[:2].tolist()} to {upper[:2].tolist()} px"
+            raise ConfigError(
+                f"the desired features leave the image {where}: point {j} of {k} at "
+                f"({s_d[2 * j]:.1f}, {s_d[2 * j + 1]:.1f}) px, bounds {bounds}: keep the path "
+                "in the camera's view",
+                file=file,
+                key=key,
+            )
+
+
+def _desired_depths(scenario: Scenario, t_s: float) -> FloatArray | None:
+    """Camera-frame depths of the points at the desired pose at ``t_s``, m (fixed camera only).
+
+    None where the general projection is used (it raises CameraError for a point behind).
+    """
+    fast = scenario._desired_fast
+    if fast is None:
+        return None
+    offsets_camera, r_wc, t_wc = fast[:3]
+    p_c = offsets_camera + (scenario.path_reference.position(t_s) - t_wc) @ r_wc
+    return np.asarray(p_c[:, 2], dtype=np.float64)
 
 
 def _build_camera(config: ScenarioConfig, file: Path | None) -> PinholeCamera:
@@ -334,8 +546,7 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
     accel = _per_joint(
         config.robot.acceleration_limit_rad_s2, n, "robot.acceleration_limit_rad_s2", file
     )
-    if np.any(accel <= 0):
-        raise ConfigError("must be > 0", file=file, key="robot.acceleration_limit_rad_s2")
+    _check_initial_state(robot, q0, dq0, file)
 
     camera = _build_camera(config, file)
     feature_frame = config.features.frame or robot.ee_frame
@@ -345,6 +556,9 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
         raise ConfigError(str(e), file=file, key="features.frame") from e
     except VampcError as e:
         raise ConfigError(str(e), file=file, key="features") from e
+    _check_log_size(
+        config.simulation.duration_s, config.simulation.plant_rate_Hz, n, features.dim, file=file
+    )
     try:
         s0 = features.features(q0)
     except VampcError as e:
@@ -448,6 +662,7 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
         raise ConfigError(
             f"the desired path cannot be projected: {e}", file=file, key="trajectory"
         ) from e
+    _check_desired_path(scenario, file)
     return scenario
 
 

@@ -19,6 +19,7 @@ from pydantic import (
     ConfigDict,
     Field,
     ValidationError,
+    ValidationInfo,
     field_validator,
     model_validator,
 )
@@ -26,7 +27,17 @@ from pydantic.dataclasses import dataclass
 from pydantic.fields import FieldInfo
 
 from vampc.errors import ConfigError
-from vampc.params import Int, NonNegativeNum, Num, PositiveNum, config_error, nested_dataclass
+from vampc.params import (
+    FiniteNum,
+    Int,
+    NonNegativeInt,
+    NonNegativeNum,
+    Num,
+    PositiveNum,
+    PositiveOrInfNum,
+    config_error,
+    nested_dataclass,
+)
 
 __all__ = [
     "CameraConfig",
@@ -52,8 +63,11 @@ __all__ = [
 
 _CONFIG = ConfigDict(extra="forbid")
 
-Vec3 = tuple[Num, Num, Num]
-ScalarOrList = Num | list[Num]
+Vec3 = tuple[FiniteNum, FiniteNum, FiniteNum]
+#: A limit per joint, or one for all: > 0, ``.inf`` for none.
+PositiveLimits = PositiveOrInfNum | list[PositiveOrInfNum]
+#: A position limit per joint, or one for all: a number, ``.inf``/``-.inf`` for none.
+PositionLimits = Num | list[Num]
 
 
 def _frozen(cls: type) -> Any:
@@ -68,14 +82,17 @@ class RobotConfig:
         urdf: URDF path, relative to the scenario file (exactly one of urdf/example_robot_data).
         example_robot_data: Name of a robot shipped by example-robot-data (``ur5``, ``panda``).
         ee_frame: End-effector frame (a URDF link or fixed-joint frame); default per robot.
-        gravity_m_s2: Gravity vector in the world frame, m/s^2.
+        gravity_m_s2: Gravity vector in the world frame, m/s^2 (finite).
         active_joints: Joints the controller actuates; the others are locked at ``locked_q_rad``.
-        locked_q_rad: Positions of the locked joints, rad (default 0).
-        torque_limit_Nm: Symmetric torque limit(s), N m (scalar or per joint); default URDF.
-        velocity_limit_rad_s: Symmetric velocity limit(s), rad/s; default URDF.
-        position_lower_rad: Lower position limit(s), rad; default URDF.
-        position_upper_rad: Upper position limit(s), rad; default URDF.
-        acceleration_limit_rad_s2: Symmetric joint acceleration limit(s), rad/s^2.
+        locked_q_rad: Positions of the locked joints, rad (default 0; finite).
+        torque_limit_Nm: Symmetric torque limit(s), N m (scalar or per joint, > 0, ``.inf``:
+            none); default URDF.
+        velocity_limit_rad_s: Symmetric velocity limit(s), rad/s (> 0, ``.inf``: none); default
+            URDF.
+        position_lower_rad: Lower position limit(s), rad (``-.inf``: none); default URDF.
+        position_upper_rad: Upper position limit(s), rad (``.inf``: none); default URDF.
+        acceleration_limit_rad_s2: Symmetric joint acceleration limit(s), rad/s^2 (> 0,
+            ``.inf``: none).
     """
 
     urdf: str | None = None
@@ -83,12 +100,12 @@ class RobotConfig:
     ee_frame: str | None = None
     gravity_m_s2: Vec3 = (0.0, 0.0, -9.81)
     active_joints: list[str] | None = None
-    locked_q_rad: dict[str, Num] = Field(default_factory=dict)
-    torque_limit_Nm: ScalarOrList | None = None
-    velocity_limit_rad_s: ScalarOrList | None = None
-    position_lower_rad: ScalarOrList | None = None
-    position_upper_rad: ScalarOrList | None = None
-    acceleration_limit_rad_s2: ScalarOrList = math.inf
+    locked_q_rad: dict[str, FiniteNum] = Field(default_factory=dict)
+    torque_limit_Nm: PositiveLimits | None = None
+    velocity_limit_rad_s: PositiveLimits | None = None
+    position_lower_rad: PositionLimits | None = None
+    position_upper_rad: PositionLimits | None = None
+    acceleration_limit_rad_s2: PositiveLimits = math.inf
 
     @model_validator(mode="after")
     def _one_source(self) -> RobotConfig:
@@ -99,15 +116,16 @@ class RobotConfig:
 
 @_frozen
 class InitialStateConfig:
-    """Initial joint state.
+    """Initial joint state, checked at load against the joint limits and the image.
 
     Attributes:
-        q_rad: Joint positions, rad (length n).
-        dq_rad_s: Joint velocities, rad/s (length n; default zeros).
+        q_rad: Joint positions, rad (length n; within the position limits, the features in
+            front of the camera and inside the image bounds).
+        dq_rad_s: Joint velocities, rad/s (length n; default zeros; within the velocity limits).
     """
 
-    q_rad: list[Num]
-    dq_rad_s: list[Num] | None = None
+    q_rad: list[FiniteNum]
+    dq_rad_s: list[FiniteNum] | None = None
 
 
 @_frozen
@@ -153,10 +171,11 @@ class CameraConfig:
         focal_length_mm: Focal length, mm.
         pixels_per_mm: Pixel density on the sensor, px/mm.
         principal_point_px: Principal point (c_x, c_y), px; default the image centre.
-        frame_rate_Hz: Camera frame rate, Hz.
+        frame_rate_Hz: Camera frame rate, Hz (at most ``simulation.plant_rate_Hz``).
         pixel_noise_std_px: Standard deviation of Gaussian pixel noise, px (seeded).
         image_lower_px: Lower image bound (u, v) for the constraints, px; default (0, 0).
-        image_upper_px: Upper image bound (u, v), px; default the resolution.
+        image_upper_px: Upper image bound (u, v), px (above the lower one); default the
+            resolution.
         eye_to_hand: Pose of a fixed camera (exactly one of eye_to_hand/eye_in_hand).
         eye_in_hand: Mount of a camera on the robot.
     """
@@ -166,11 +185,11 @@ class CameraConfig:
     fy_px: PositiveNum | None = None
     focal_length_mm: PositiveNum | None = None
     pixels_per_mm: PositiveNum | None = None
-    principal_point_px: tuple[Num, Num] | None = None
+    principal_point_px: tuple[FiniteNum, FiniteNum] | None = None
     frame_rate_Hz: PositiveNum = 50.0
     pixel_noise_std_px: NonNegativeNum = 0.0
-    image_lower_px: tuple[Num, Num] | None = None
-    image_upper_px: tuple[Num, Num] | None = None
+    image_lower_px: tuple[FiniteNum, FiniteNum] | None = None
+    image_upper_px: tuple[FiniteNum, FiniteNum] | None = None
     eye_to_hand: EyeToHandConfig | None = None
     eye_in_hand: EyeInHandConfig | None = None
 
@@ -188,6 +207,18 @@ class CameraConfig:
         if mm and (self.focal_length_mm is None or self.pixels_per_mm is None):
             raise ValueError("'focal_length_mm' needs 'pixels_per_mm' and vice versa")
         return self
+
+    @field_validator("image_upper_px")
+    @classmethod
+    def _image_bounds(
+        cls, value: tuple[float, float] | None, info: ValidationInfo
+    ) -> tuple[float, float] | None:
+        lower = info.data.get("image_lower_px") or (0.0, 0.0)
+        if value is not None and not (value[0] > lower[0] and value[1] > lower[1]):
+            raise ValueError(
+                f"must exceed image_lower_px = {list(lower)} in u and v, got {list(value)}"
+            )
+        return value
 
     @field_validator("resolution_px")
     @classmethod
@@ -224,14 +255,14 @@ class PlaneConfig:
     Attributes:
         point_world_m: A point on the plane, world frame, m.
         normal_world: Normal pointing out of the surface into free space (normalised).
-        stiffness_N_per_m: K_S, N/m.
-        damping_Ns_per_m: K_D, N s/m.
+        stiffness_N_per_m: K_S, N/m (>= 0).
+        damping_Ns_per_m: K_D, N s/m (>= 0).
     """
 
     point_world_m: Vec3
     normal_world: Vec3
-    stiffness_N_per_m: Num
-    damping_Ns_per_m: Num = 0.0
+    stiffness_N_per_m: NonNegativeNum
+    damping_Ns_per_m: NonNegativeNum = 0.0
 
 
 @_frozen
@@ -250,7 +281,7 @@ class ForceSensorConfig:
     """The end-effector force sensor.
 
     Attributes:
-        rate_Hz: Sample rate, Hz.
+        rate_Hz: Sample rate, Hz (at most ``simulation.plant_rate_Hz``).
         noise_std_N: Standard deviation of Gaussian noise per axis, N (seeded).
         bias_N: Constant bias, world frame, N.
     """
@@ -267,18 +298,26 @@ class PhaseConfig:
     Attributes:
         name: Phase name (``approach`` is used for the convergence metric).
         kind: ``hold`` (stay at from_m), ``linear`` or ``min_jerk`` (from_m to to_m).
-        start_s: Phase start, s.
-        end_s: Phase end, s.
+        start_s: Phase start, s (>= 0).
+        end_s: Phase end, s (after start_s).
         from_m: Start position, world frame, m.
         to_m: End position, world frame, m (default from_m).
     """
 
     name: str
     kind: Literal["hold", "linear", "min_jerk"]
-    start_s: Num
-    end_s: Num
+    start_s: NonNegativeNum
+    end_s: PositiveNum
     from_m: Vec3
     to_m: Vec3 | None = None
+
+    @field_validator("end_s")
+    @classmethod
+    def _after_start(cls, value: float, info: ValidationInfo) -> float:
+        start = info.data.get("start_s")
+        if start is not None and not value > start:
+            raise ValueError(f"must be after start_s = {start}, got {value}")
+        return value
 
 
 @_frozen
@@ -300,14 +339,22 @@ class ForceSegmentConfig:
     """A constant force command over an interval.
 
     Attributes:
-        start_s: Segment start, s.
-        end_s: Segment end, s.
-        force_N: Commanded normal force, N.
+        start_s: Segment start, s (>= 0).
+        end_s: Segment end, s (after start_s).
+        force_N: Commanded normal force, N (>= 0).
     """
 
-    start_s: Num
-    end_s: Num
-    force_N: Num
+    start_s: NonNegativeNum
+    end_s: PositiveNum
+    force_N: NonNegativeNum
+
+    @field_validator("end_s")
+    @classmethod
+    def _after_start(cls, value: float, info: ValidationInfo) -> float:
+        start = info.data.get("start_s")
+        if start is not None and not value > start:
+            raise ValueError(f"must be after start_s = {start}, got {value}")
+        return value
 
 
 @_frozen
@@ -317,12 +364,12 @@ class ForceCommandConfig:
     Attributes:
         direction_world: Direction in which the tool pushes, world frame (normalised).
         segments: Piecewise-constant command segments.
-        ramp_s: Linear ramp at each segment start and end, s.
+        ramp_s: Linear ramp at each segment start and end, s (>= 0).
     """
 
     direction_world: Vec3 = (1.0, 0.0, 0.0)
     segments: list[ForceSegmentConfig] = Field(default_factory=list)
-    ramp_s: Num = 0.0
+    ramp_s: NonNegativeNum = 0.0
 
 
 @_frozen
@@ -344,14 +391,17 @@ class SimulationConfig:
     """The simulation.
 
     Attributes:
-        duration_s: Simulated duration, s.
-        plant_rate_Hz: Plant integration and joint-sensor rate, Hz.
-        seed: Seed of every random number generator (noise), for bit-for-bit reproducible runs.
+        duration_s: Simulated duration, s (the log, ``duration_s * plant_rate_Hz`` rows, must
+            fit the memory budget of ``vampc.scenario.load.LOG_MEMORY_BUDGET_BYTES``).
+        plant_rate_Hz: Plant integration and joint-sensor rate, Hz (at least the camera, force
+            sensor and controller rates).
+        seed: Seed of every random number generator (noise), an integer >= 0, for bit-for-bit
+            reproducible runs.
     """
 
     duration_s: PositiveNum = 5.0
     plant_rate_Hz: PositiveNum = 1000.0
-    seed: Int = 0
+    seed: NonNegativeInt = 0
 
 
 @_frozen
@@ -360,11 +410,11 @@ class MetricsConfig:
 
     Attributes:
         convergence_tolerance_px: Image error (largest per-point pixel distance to s_d) under
-            which the approach counts as converged, px.
+            which the approach counts as converged, px (> 0).
         approach_phase: Name of the path phase in which convergence is measured.
     """
 
-    convergence_tolerance_px: Num = 5.0
+    convergence_tolerance_px: PositiveNum = 5.0
     approach_phase: str = "approach"
 
 
@@ -418,9 +468,45 @@ def parse_scenario_dict(data: Any, *, file: str | Path | None = None) -> Scenari
             f"a scenario must be a mapping of keys, got {type(data).__name__}", file=file
         )
     try:
-        return ScenarioConfig(**data)
+        config = ScenarioConfig(**data)
     except ValidationError as e:
         raise config_error(e, ScenarioConfig, file=file, noun="key") from e
+    _check_rates(config, file)
+    return config
+
+
+def _check_rates(config: ScenarioConfig, file: str | Path | None) -> None:
+    """The plant (and its sensor sampling) runs at least as fast as the camera, the force sensor
+    and every controller rate given in ``controller.params`` (they are sampled at plant steps).
+
+    Raises:
+        ConfigError: Naming ``simulation.plant_rate_Hz`` (camera, force sensor) or the
+            controller's ``rate_Hz`` key.
+    """
+    plant = config.simulation.plant_rate_Hz
+    for key, rate in (
+        ("camera.frame_rate_Hz", config.camera.frame_rate_Hz),
+        ("force_sensor.rate_Hz", config.force_sensor.rate_Hz),
+    ):
+        if rate > plant:
+            raise ConfigError(
+                f"{plant:g} Hz is slower than {key} = {rate:g} Hz: the plant rate must be at "
+                f"least the sensor rates; raise plant_rate_Hz or lower {key}",
+                file=file,
+                key="simulation.plant_rate_Hz",
+                value=plant,
+            )
+    for name, params in config.controller.params.items():
+        given = params.get("rate_Hz") if isinstance(params, dict) else None
+        # Only a number is compared here; its type and range are the parameter class's.
+        if isinstance(given, int | float) and not isinstance(given, bool) and given > plant:
+            raise ConfigError(
+                f"{given:g} Hz is faster than the plant (simulation.plant_rate_Hz = {plant:g} Hz): "
+                "a controller runs at most at the plant rate; lower rate_Hz",
+                file=file,
+                key=f"controller.params.{name}.rate_Hz",
+                value=given,
+            )
 
 
 def _type_name(tp: Any) -> str:

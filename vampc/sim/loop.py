@@ -153,9 +153,7 @@ def simulate(
         controller = build_controller(scenario, controller)
     controller.reset()
     sim = scenario.config.simulation
-    duration = sim.duration_s if duration_s is None else float(duration_s)
-    if not (math.isfinite(duration) and duration > 0):
-        raise ConfigError(f"duration must be > 0, got {duration}", key="simulation.duration_s")
+    duration = scenario.checked_duration(duration_s)  # > 0, and the log fits the memory budget
     dt = 1.0 / sim.plant_rate_Hz
     ctrl_period_steps = _controller_period_steps(controller, sim.plant_rate_Hz)
 

@@ -51,6 +51,7 @@ from vampc.controllers.mpc.problem import (
     MPCSolver,
     MPCStage,
     SQPSettings,
+    check_qp_memory,
     shift_plan,
 )
 from vampc.controllers.mpc.substeps import force_substep_schedule
@@ -234,6 +235,13 @@ class MPCController(Controller):
     ):
         super().__init__(context, params)
         p: MPCControllerParams = self.params
+        check_qp_memory(  # before anything of the programme's size is allocated
+            p,
+            context.robot.n,
+            context.features.dim,
+            torque_and_force=self.torque_and_force,
+            rate_Hz=p.rate_Hz,
+        )
         self.programme = p.programme(torque_and_force=self.torque_and_force)
         self.solver: MPCSolver = make_solver(context, self.programme, p)
         self.torque_generator = TorqueGenerator(context.robot, context.torque_limit_Nm)

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from pydantic import Field, ValidationInfo, field_validator
 
 from vampc.controllers.mpc.substeps import SUBSTEP_MERGE_FRACTION, force_substep_schedule
-from vampc.errors import ControllerError
+from vampc.errors import ConfigError, ControllerError
 from vampc.params import (
     Bool,
     NonNegativeNum,
@@ -49,6 +49,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CONSTRAINT_FAMILIES",
+    "QP_MEMORY_BUDGET_BYTES",
+    "DenseQPSize",
     "MPCEvaluation",
     "MPCProgramme",
     "MPCProgrammeParams",
@@ -56,7 +58,9 @@ __all__ = [
     "MPCSolver",
     "MPCStage",
     "SQPSettings",
+    "check_qp_memory",
     "check_stage",
+    "dense_qp_size",
     "shift_plan",
 ]
 
@@ -194,6 +198,131 @@ class MPCProgramme(MPCProgrammeParams):
             force_limit=force_limit,
             force_first_interval_times_s=force_first_interval_times_s,
         )
+
+
+#: Memory the MPC's two dense QPs (hard and elastic, :class:`~vampc.controllers.mpc.qp.SoftQP`)
+#: may take, bytes (2 GiB); :func:`check_qp_memory` refuses larger programmes before allocating.
+QP_MEMORY_BUDGET_BYTES = 2 * 1024**3
+
+
+@dataclass(frozen=True)
+class DenseQPSize:
+    """Dimensions and estimated memory of the MPC's dense QPs (docs/mpc.md, "Solver").
+
+    Attributes:
+        variables: Variables of the elastic QP: N_c n accelerations and one slack per soft row.
+        rows: Constraint rows of the elastic QP (each soft row split into two one-sided rows).
+        hard_variables: Variables of the hard QP (N_c n).
+        hard_rows: Rows of the hard QP (every family's rows, no slacks).
+        bytes: Estimated memory of both ProxSuite dense QPs, bytes: 8 (2 n_x + n_in)^2 each,
+            ProxSuite's dense KKT system over the variables, the box and the inequality rows.
+    """
+
+    variables: int
+    rows: int
+    hard_variables: int
+    hard_rows: int
+    bytes: float
+
+
+def dense_qp_size(
+    params: MPCProgrammeParams,
+    n_joints: int,
+    n_feature_coordinates: int,
+    *,
+    torque_and_force: bool,
+    first_interval_times: int,
+) -> DenseQPSize:
+    """The size of the dense QPs of a programme, counted from its parameters (nothing allocated).
+
+    Rows per family (docs/mpc.md): torque N_p n (step 0 hard), image N_p 2k, force N_p plus the
+    sub-steps (``first_interval_times`` or S - 1 in the first interval, S - 1 in each later one),
+    terminal 1, joint positions and velocities N_p n each; all soft except the hard torque rows.
+
+    Args:
+        params: The programme's parameters.
+        n_joints: n.
+        n_feature_coordinates: 2k.
+        torque_and_force: With the torque (Eq. 24-25) and force (Eq. 28) families.
+        first_interval_times: The number of force times inside the first interval (the MPC
+            times ``k / rate_Hz`` < dt).
+    """
+    n, m = int(n_joints), int(n_feature_coordinates)
+    n_p, n_c, s = params.horizon_steps, params.control_horizon_steps, params.force_substeps
+    hard = soft = 0
+    if torque_and_force:
+        torque_soft = (n_p - 1) * n if params.soft_torque_beyond_first else 0
+        hard += n_p * n - torque_soft
+        first = first_interval_times if first_interval_times > 0 else s - 1
+        soft += torque_soft + n_p + first + (n_p - 1) * (s - 1)
+    soft += n_p * m + 1 + 2 * n_p * n  # image, terminal, joint positions and velocities
+    n_u = n_c * n
+    variables, rows = n_u + soft, hard + 2 * soft
+    kkt = 8.0 * ((2 * variables + rows) ** 2 + (2 * n_u + hard + soft) ** 2)
+    return DenseQPSize(variables, rows, n_u, hard + soft, kkt)
+
+
+def check_qp_memory(
+    params: MPCProgrammeParams,
+    n_joints: int,
+    n_feature_coordinates: int,
+    *,
+    torque_and_force: bool,
+    rate_Hz: float,
+) -> DenseQPSize:
+    """Refuse a programme whose dense QPs would not fit :data:`QP_MEMORY_BUDGET_BYTES`.
+
+    Args:
+        params: The programme's parameters.
+        n_joints: n.
+        n_feature_coordinates: 2k.
+        torque_and_force: With the torque and force families.
+        rate_Hz: The MPC rate, Hz (its times inside the first interval are force rows).
+
+    Returns:
+        The size (:func:`dense_qp_size`), when it fits.
+
+    Raises:
+        ConfigError: Naming the parameter to lower (``rate_Hz`` if the force times of the first
+            interval alone break the budget, else ``force_substeps``, else ``horizon_steps``),
+            the estimate and the budget.
+    """
+    # k / rate_Hz < dt for k = 1 .. ceil(rate dt) - 1 (MPCControllerParams' first-interval times).
+    first = max(0, math.ceil(rate_Hz * params.prediction_dt_s * (1.0 - 1e-9)) - 1)
+
+    def size(first_times: int, substeps: int | None = None) -> DenseQPSize:
+        p = params if substeps is None else _with_substeps(params, substeps)
+        return dense_qp_size(
+            p,
+            n_joints,
+            n_feature_coordinates,
+            torque_and_force=torque_and_force,
+            first_interval_times=first_times,
+        )
+
+    estimate = size(first)
+    if estimate.bytes <= QP_MEMORY_BUDGET_BYTES:
+        return estimate
+    if torque_and_force and size(0).bytes <= QP_MEMORY_BUDGET_BYTES:
+        key, fix = "rate_Hz", "lower rate_Hz or prediction_dt_s (force rows at every MPC time)"
+    elif torque_and_force and size(first, 1).bytes <= QP_MEMORY_BUDGET_BYTES:
+        key, fix = "force_substeps", "lower force_substeps"
+    else:
+        key, fix = "horizon_steps", "lower horizon_steps (and control_horizon_steps)"
+    raise ConfigError(
+        f"the MPC's dense QPs would need about {estimate.bytes / 1024**3:.3g} GiB "
+        f"({estimate.variables} variables, {estimate.rows} rows for {n_joints} joints and "
+        f"{n_feature_coordinates} feature coordinates), over the budget of "
+        f"{QP_MEMORY_BUDGET_BYTES / 1024**3:g} GiB: {fix}",
+        key=key,
+        value=getattr(params, key, None),
+    )
+
+
+def _with_substeps(params: MPCProgrammeParams, substeps: int) -> MPCProgrammeParams:
+    """The programme's parameters with another ``force_substeps`` (for the size estimate)."""
+    values = {f.name: getattr(params, f.name) for f in fields(MPCProgrammeParams)}
+    return MPCProgrammeParams(**{**values, "force_substeps": substeps})
 
 
 @dataclass(frozen=True)
