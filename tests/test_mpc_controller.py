@@ -360,3 +360,11 @@ def test_a_qp_over_the_memory_budget_names_the_parameter(paper_scenario) -> None
         with pytest.raises(ConfigError, match=r"over the budget of 2 GiB") as info:
             check_qp_memory(params, 2, 2, torque_and_force=True, rate_Hz=rate)
         assert info.value.key == key
+
+
+def test_an_mpc_rate_above_the_plant_rate_is_refused_before_building(two_link: RobotModel) -> None:
+    context = paper_context(two_link)
+    with pytest.raises(ConfigError, match=r"2000 Hz is faster than the plant .*1000 Hz") as info:
+        make_controller("proposed", context, {"rate_Hz": 2000.0})
+    assert info.value.key == "controller.params.rate_Hz"
+    assert make_controller("proposed", context, {"rate_Hz": 1000.0}).params.rate_Hz == 1000.0

@@ -422,6 +422,10 @@ class RobotModel:
     ) -> RobotModel:
         """Build a fixed-base model from a URDF (kinematic/dynamic model only, no geometry).
 
+        The file is checked in Python first (:func:`vampc.model.urdf.validate_urdf`: XML, tree,
+        joint types and limits, masses and inertias, mesh files), then parsed by Pinocchio with
+        urdfdom's printed output captured (:func:`vampc.model.urdf.build_model_quietly`).
+
         Args:
             urdf_path: Path of the URDF file.
             ee_frame: Name of the end-effector frame (a link or fixed-joint frame).
@@ -440,9 +444,10 @@ class RobotModel:
             The robot model.
 
         Raises:
-            RobotModelError: If the file is missing or unparsable, a joint or frame name is unknown,
-                a remaining joint is not 1-DoF (continuous, floating, ...), or the limits or the
-                gravity vector are malformed. The message names the file.
+            RobotModelError: If the file is missing or fails the URDF checks, a joint or frame
+                name is unknown, a remaining joint is not 1-DoF (continuous, floating, ...), or
+                the limits or the gravity vector are malformed. The message names the file;
+                ``argument`` names the argument at fault (``urdf_path``, ``ee_frame``, ...).
         """
         path = Path(urdf_path)
         if not path.is_file():

@@ -523,7 +523,10 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
 
     Raises:
         ConfigError: For values that are well-typed but inconsistent (state length, unknown
-            frame, a feature behind the camera or outside the image at the start, ...).
+            frame, a URDF that fails its checks, an initial state outside the joint limits or a
+            singular mass matrix there, a feature behind the camera or outside the image at the
+            start, a log over :data:`LOG_MEMORY_BUDGET_BYTES`, a desired path behind the camera
+            or leaving the image, ...), naming the file and the key (docs/reliability.md).
     """
     file = path
     robot = _build_robot(config, file)
