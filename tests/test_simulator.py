@@ -452,7 +452,7 @@ def test_divergence_raises_simulation_error(write_scenario) -> None:
 
 @pytest.mark.parametrize("duration_s", [0.0, -1.0, math.nan, math.inf])
 def test_bad_duration(paper_scenario: Scenario, duration_s: float) -> None:
-    with pytest.raises(ConfigError, match=r"duration must be > 0"):
+    with pytest.raises(ConfigError, match=r"duration \(--duration\) must be a finite number > 0"):
         simulate(paper_scenario, "ibvs", duration_s=duration_s)
 
 

@@ -37,7 +37,6 @@ from vampc.cli.common import (
     RunFolder,
     add_command_parser,
     add_common_arguments,
-    check_duration,
     deferred_signals,
     json_text,
 )
@@ -231,7 +230,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     The folder is written whole or not at all (:class:`~vampc.cli.common.RunFolder`): a
     benchmark whose reference run fails or is interrupted writes nothing (exit code 1 or 130).
     """
-    check_duration(args.duration)
+    from vampc.scenario.load import load_scenario
+
+    load_scenario(args.scenario).checked_duration(args.duration)  # before the folder
     # Without --out the default folder is vampc's own: it is replaced whole.
     with RunFolder(
         args.out or Path("runs") / "bench", overwrite=args.overwrite or args.out is None

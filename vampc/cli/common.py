@@ -52,7 +52,6 @@ __all__ = [
     "SignalReceived",
     "add_command_parser",
     "add_common_arguments",
-    "check_duration",
     "controller_choices_help",
     "debug_options",
     "debug_requested",
@@ -163,16 +162,6 @@ def add_common_arguments(
     if plots:
         parser.add_argument("--no-plots", action="store_true", help="do not draw figures")
     parser.add_argument("--quiet", "-q", action="store_true", help="print nothing on success")
-
-
-def check_duration(duration_s: float | None) -> None:
-    """Refuse a ``--duration`` that is not a finite number > 0 (before anything runs).
-
-    Raises:
-        ConfigError: For a bad duration.
-    """
-    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
-        raise ConfigError(f"--duration: duration must be > 0 s, got {duration_s}")
 
 
 # -- output folders ------------------------------------------------------------------------------

@@ -28,7 +28,6 @@ from vampc.cli.common import (
     RunFolder,
     add_command_parser,
     add_common_arguments,
-    check_duration,
     controller_choices_help,
     deferred_signals,
     json_text,
@@ -182,7 +181,7 @@ def run(
 
     scenario = load_scenario(scenario_path)
     built = [build_controller(scenario, name) for name in controllers]  # fail fast on bad names
-    check_duration(duration_s)
+    scenario.checked_duration(duration_s)  # before any folder is touched
     metrics: dict[str, dict[str, Any]] = {name: {"status": "not run"} for name in controllers}
     logs = {}
     interrupted = None

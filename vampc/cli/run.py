@@ -27,7 +27,6 @@ from vampc.cli.common import (
     RunFolder,
     add_command_parser,
     add_common_arguments,
-    check_duration,
     controller_choices_help,
     debug_requested,
     deferred_signals,
@@ -48,7 +47,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     controller = build_controller(scenario, args.controller)
-    check_duration(args.duration)
+    scenario.checked_duration(args.duration)  # before any folder is touched
     as_run = scenario.to_yaml(controller=controller.name, duration_s=args.duration)
     default = Path("runs") / f"{scenario.name}-{controller.name}"
     # Without --out the default folder is vampc's own: it is replaced whole.
