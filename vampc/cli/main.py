@@ -3,9 +3,11 @@
 Sub-commands: ``run`` and ``scenarios`` (:mod:`vampc.cli.run`), ``compare``
 (:mod:`vampc.cli.compare`), ``bench`` (:mod:`vampc.cli.bench`), ``view`` (:mod:`vampc.cli.view`).
 Each module's ``register(subparsers)`` adds its parser and sets ``func``, the command function.
-A :class:`~vampc.errors.VampcError` (bad input) prints one line and exits with code 2; any other
-exception is an internal error: one line pointing to ``--debug`` and exit code 1
-(:func:`vampc.cli.common.run_command`).
+Exit codes (:func:`vampc.cli.common.run_command`, docs/reliability.md): 0 done; 1 a run that
+failed after it started (its partial log and ``metrics.json`` with ``"status": "failed"`` are
+written) or an internal error (one line pointing to ``--debug``); 2 bad input, found before
+anything runs (a :class:`~vampc.errors.VampcError`: one line naming the file, the key and the
+fix); 130 interrupted (SIGINT/SIGTERM; the partial log is written, ``"status": "interrupted"``).
 """
 
 from __future__ import annotations
