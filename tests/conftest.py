@@ -11,6 +11,9 @@ import pytest
 import yaml
 from scenario_overrides import apply_overrides
 
+# Before any test module: vampc's QP module loads ProxSuite's portable build, which the first
+# import of ProxSuite in a process decides (docs/reliability.md, "Reproducibility").
+import vampc.controllers.mpc.qp  # noqa: F401
 from vampc.model.robot import RobotModel
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
