@@ -30,6 +30,7 @@ from vampc.errors import ConfigError
 __all__ = [
     "Bool",
     "FiniteNum",
+    "Fraction",
     "Int",
     "NonNegativeInt",
     "NonNegativeNum",
@@ -98,6 +99,18 @@ def _check_positive_or_inf(value: float) -> float:
 
 #: A finite number (positions, orientations, vectors): NaN and +-inf refused.
 FiniteNum = Annotated[float, Field(strict=True), AfterValidator(_check_finite)]
+
+
+def _check_fraction(value: float) -> float:
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"must be in [0, 1], got {value}")
+    return value
+
+
+#: A probability: a number in [0, 1].
+Fraction = Annotated[float, Field(strict=True), AfterValidator(_check_fraction)]
+
+
 #: A finite number > 0 (rates, durations, gains that must not vanish).
 PositiveNum = Annotated[float, Field(strict=True), AfterValidator(_check_positive)]
 #: A finite number >= 0 (noise levels, weights, tolerances).

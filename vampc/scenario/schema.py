@@ -16,7 +16,6 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import (
-    AfterValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -30,6 +29,7 @@ from pydantic.fields import FieldInfo
 from vampc.errors import ConfigError
 from vampc.params import (
     FiniteNum,
+    Fraction,
     Int,
     NonNegativeInt,
     NonNegativeNum,
@@ -424,24 +424,6 @@ class MetricsConfig:
     approach_phase: str = "approach"
 
 
-def _check_fraction(value: float) -> float:
-    if not 0.0 <= value <= 1.0:
-        raise ValueError(f"must be in [0, 1], got {value}")
-    return value
-
-
-def _check_index(value: int) -> int:
-    if value < 0:
-        raise ValueError(f"must be an index >= 0, got {value}")
-    return value
-
-
-#: A probability: a number in [0, 1].
-Fraction = Annotated[float, Field(strict=True), AfterValidator(_check_fraction)]
-#: A 0-based index: an integer >= 0.
-Index = Annotated[int, Field(strict=True), AfterValidator(_check_index)]
-
-
 @_frozen
 class FaultWindowConfig:
     """A time window ``[start_s, end_s)`` in which a fault is active.
@@ -481,26 +463,16 @@ class CameraFaultsConfig:
 
 
 @_frozen
-class FeatureOcclusionConfig:
-    """One feature point hidden from the camera over a time window.
+class FeatureOcclusionConfig(FaultWindowConfig):
+    """One feature point hidden from the camera over a time window ``[start_s, end_s)``.
 
     Attributes:
-        point: Index of the point in ``features.points_m`` (0-based).
         start_s: Occlusion start, s (>= 0).
-        end_s: Occlusion end, s (> start_s).
+        end_s: Occlusion end, s (> start_s; the window excludes it).
+        point: Index of the point in ``features.points_m`` (0-based).
     """
 
-    point: Index
-    start_s: NonNegativeNum
-    end_s: NonNegativeNum
-
-    @field_validator("end_s")
-    @classmethod
-    def _after_start(cls, value: float, info: ValidationInfo) -> float:
-        start = info.data.get("start_s")
-        if start is not None and not value > start:
-            raise ValueError(f"must be > start_s ({start}), got {value}")
-        return value
+    point: NonNegativeInt
 
 
 @_frozen
