@@ -23,7 +23,19 @@ def test_import_vampc_loads_no_heavy_module() -> None:
     code = (
         "import sys, vampc; "
         "heavy = [m for m in ('pinocchio', 'proxsuite', 'casadi', 'meshcat', 'matplotlib', "
-        "'pydantic') if m in sys.modules]; print(','.join(heavy))"
+        "'pydantic', 'mujoco') if m in sys.modules]; print(','.join(heavy))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_mujoco_is_imported_only_by_the_mujoco_plant() -> None:
+    """A Pinocchio-plant run (the default engine) does not import mujoco."""
+    code = (
+        "import sys; from vampc.scenario.load import load_scenario; "
+        "from vampc.sim.loop import simulate; "
+        "simulate(load_scenario(None), 'ibvs', duration_s=0.01); "
+        "print('mujoco' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

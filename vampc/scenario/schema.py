@@ -263,12 +263,16 @@ class PlaneConfig:
         normal_world: Normal pointing out of the surface into free space (normalised).
         stiffness_N_per_m: K_S, N/m (>= 0).
         damping_Ns_per_m: K_D, N s/m (>= 0).
+        friction: Coulomb friction coefficient mu (>= 0; 0: frictionless). Only the MuJoCo
+            plant (``simulation.engine: mujoco``) models friction; a nonzero value with the
+            Pinocchio plant is refused.
     """
 
     point_world_m: Vec3
     normal_world: Vec3
     stiffness_N_per_m: NonNegativeNum
     damping_Ns_per_m: NonNegativeNum = 0.0
+    friction: NonNegativeNum = 0.0
 
 
 @_frozen
@@ -403,11 +407,15 @@ class SimulationConfig:
             sensor and controller rates).
         seed: Seed of every random number generator (noise), an integer >= 0, for bit-for-bit
             reproducible runs.
+        engine: The plant: ``pinocchio`` (the controller's own model with spring-damper planes,
+            Section 5.2) or ``mujoco`` (the URDF in MuJoCo, its contact solver and friction;
+            needs the ``mujoco`` extra, docs/theory.md).
     """
 
     duration_s: PositiveNum = 5.0
     plant_rate_Hz: PositiveNum = 1000.0
     seed: NonNegativeInt = 0
+    engine: Literal["pinocchio", "mujoco"] = "pinocchio"
 
 
 @_frozen
@@ -603,7 +611,27 @@ def parse_scenario_dict(data: Any, *, file: str | Path | None = None) -> Scenari
     except ValidationError as e:
         raise config_error(e, ScenarioConfig, file=file, noun="key") from e
     _check_rates(config, file)
+    _check_engine(config, file)
     return config
+
+
+def _check_engine(config: ScenarioConfig, file: str | Path | None) -> None:
+    """Friction needs the MuJoCo plant (the Pinocchio plant's planes are frictionless).
+
+    Raises:
+        ConfigError: Naming the first plane's ``friction`` key that is nonzero under
+            ``simulation.engine: pinocchio``.
+    """
+    if config.simulation.engine == "mujoco":
+        return
+    for i, plane in enumerate(config.environment.planes):
+        if plane.friction > 0.0:
+            raise ConfigError(
+                "friction needs the MuJoCo plant: set simulation.engine: mujoco, or friction: 0",
+                file=file,
+                key=f"environment.planes.{i}.friction",
+                value=plane.friction,
+            )
 
 
 def _check_rates(config: ScenarioConfig, file: str | Path | None) -> None:

@@ -15,7 +15,9 @@ Per plant step ``i`` (time ``t = i dt``), :func:`simulate` runs these named step
    force at ``t``;
 5. the plant step (:class:`vampc.sim.plant.PinocchioPlant`): forward dynamics with the contact
    force, Eq. 1: ``M ddq + C dq + G + J^T F_e = tau`` (``RobotModel.forward_dynamics``, Pinocchio's
-   ABA), and a semi-implicit Euler step ``dq += dt ddq; q += dt dq``.
+   ABA), and a semi-implicit Euler step ``dq += dt ddq; q += dt dq``; with
+   ``simulation.engine: mujoco`` the step of :class:`vampc.sim.mujoco_plant.MujocoPlant`
+   (MuJoCo's contact solver and friction, the same integration scheme).
 
 The plant has its own robot model; the controller sees only observations. The same scenario and
 seed give the same log, bit for bit.
@@ -50,7 +52,7 @@ from vampc.errors import ConfigError, ControllerError, SimulationError, VampcErr
 from vampc.model.features import FrameStates, PointFeatures
 from vampc.sim.faults import camera_faults_from_config, force_sensor_faults_from_config
 from vampc.sim.log import Log, SimulationFailed, SimulationInterrupted
-from vampc.sim.plant import PinocchioPlant, PlantState
+from vampc.sim.plant import PinocchioPlant, Plant, PlantState
 from vampc.sim.sensors import CameraSensor, ForceSensor
 
 if TYPE_CHECKING:
@@ -259,7 +261,7 @@ def _simulate(
     ctrl_period_steps = _controller_period_steps(controller, sim.plant_rate_Hz)
 
     plant_robot = scenario.build_robot()
-    plant = PinocchioPlant(plant_robot, scenario.environment)
+    plant = _build_plant(scenario, plant_robot, dt)
     plant_features = PointFeatures(
         scenario.camera, plant_robot, scenario.point_features.points, scenario.point_features.frame
     )
@@ -337,6 +339,23 @@ def _simulate(
     # Noise-free features for the metrics, after the loop (the controller never sees them).
     finish(log, log.n_steps)
     return log
+
+
+def _build_plant(scenario: Scenario, plant_robot: RobotModel, dt_s: float) -> Plant:
+    """The plant of ``simulation.engine``: Pinocchio (default) or MuJoCo (imported here only)."""
+    if scenario.config.simulation.engine == "mujoco":
+        try:
+            from vampc.sim.mujoco_plant import MujocoPlant
+        except ImportError as e:
+            raise ConfigError(
+                f"engine 'mujoco' needs the mujoco package ({e}); install it with "
+                "`pip install 'vampc[mujoco]'`",
+                file=scenario.path,
+                key="simulation.engine",
+            ) from e
+        friction = [plane.friction for plane in scenario.config.environment.planes]
+        return MujocoPlant(plant_robot, scenario.environment, friction=friction, timestep_s=dt_s)
+    return PinocchioPlant(plant_robot, scenario.environment)
 
 
 def _controller_period_steps(controller: Controller, plant_rate_Hz: float) -> int:
