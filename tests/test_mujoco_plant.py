@@ -167,3 +167,24 @@ def test_paper_claims_hold_on_the_mujoco_plant() -> None:
     t, fn = log.t_s, log.normal_force_N
     window = (t >= 3.0) & (t < 3.8)
     assert abs(fn[window].mean() - 10.0) < 1.0
+
+
+def test_sliding_friction_is_mu_times_the_normal_force(two_link: RobotModel) -> None:
+    """Press 10 N into the wall and push 5 N along it (more than mu F_n = 3 N): the tool slides
+    and the tangential force on the wall is mu F_n (Coulomb), along the motion."""
+    plant = MujocoPlant(two_link, paper_wall(), friction=[0.3])
+    state = plant.reset(
+        _tool_at(two_link, np.array([-0.2, 1.0]), np.array([1.501, 0.4, 0.0])), np.zeros(2)
+    )
+    ratios = []
+    for i in range(90):  # the first 90 ms: the tool stays on the wall (later the arm's motion
+        # lifts it off now and then)
+        tau = two_link.gravity_torque(state.q) - 2.0 * state.dq
+        tau += two_link.ee_jacobian(state.q).T @ np.array([10.0, 5.0, 0.0])
+        state = plant.step(tau, DT_S)
+        if i >= 20:
+            f = state.contact_force_world_N
+            assert f[0] > 1.0  # in contact
+            ratios.append(f[1] / f[0])
+    assert state.dq @ two_link.ee_jacobian(state.q)[1] > 0.0  # sliding along +y
+    np.testing.assert_allclose(ratios, 0.3, rtol=0.02)

@@ -33,6 +33,8 @@ that gives the scenario's K_S and K_D is::
 
 and the one difference from Eq. 10 is the inertial term ``a / R``, an added mass
 ``d / (1 - d) / A0`` (1 % of the tool body's reference mass for ``d`` = :data:`IMPEDANCE`).
+Friction (``condim`` 3) is Coulomb's, regularised below a slip velocity
+(:func:`friction_solref`, updated every step).
 """
 
 from __future__ import annotations
@@ -53,7 +55,14 @@ if TYPE_CHECKING:
     from vampc.model.contact import Environment
     from vampc.model.robot import RobotModel
 
-__all__ = ["IMPEDANCE", "TOOL_RADIUS_M", "MujocoPlant", "contact_solref"]
+__all__ = [
+    "FRICTION_DEADBEAT",
+    "IMPEDANCE",
+    "TOOL_RADIUS_M",
+    "MujocoPlant",
+    "contact_solref",
+    "friction_solref",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -62,6 +71,8 @@ TOOL_RADIUS_M = 0.005
 #: Constant impedance d of the contacts (``solimp = (d, d, width, 0.5, 2)``): small, so that the
 #: soft constraint acts as a spring-damper with an added mass of d / (1 - d) of the reference.
 IMPEDANCE = 0.01
+#: dt A0 c of the friction rows' viscous regularisation (:func:`friction_solref`).
+FRICTION_DEADBEAT = 0.5
 #: Lower bound on the links' mass (kg) and inertia (kg m^2): admits point-mass links.
 _BOUND_INERTIA = 1e-10
 _SITE = "vampc_tool"
@@ -85,6 +96,33 @@ def contact_solref(
     """
     scale = (1.0 - IMPEDANCE) * inverse_weight
     return -scale * stiffness_N_per_m, -scale * damping_Ns_per_m
+
+
+def friction_solref(
+    stiffness_N_per_m: float, timestep_s: float, inverse_inertia: float, inverse_weight: float
+) -> tuple[float, float]:
+    """MuJoCo's direct ``solreffriction``: a stiff viscous regularisation of Coulomb friction.
+
+    MuJoCo's friction rows have no position term: while sticking, the tangential force is
+    ``F_t = -c v_t`` (the soft constraint's damping ``c = b / R``, ``v_t`` taken at the start of
+    the step), on the friction cone ``|F_t| <= mu F_n`` once sliding. With the normal rows'
+    ``solref`` the damping would be K_D (0.57 N s/m: a negligible drag, no Coulomb friction);
+    here ``c = FRICTION_DEADBEAT / (dt A)`` with ``A`` the tool's largest inverse inertia at the
+    current state, so that a sticking tool's tangential velocity shrinks by that fraction per
+    step (stable for ``dt A c < 2``) and friction saturates at ``mu F_n`` above a slip
+    velocity of ``mu F_n / c``. The plant updates it every step (:meth:`MujocoPlant.step`).
+
+    Args:
+        stiffness_N_per_m: K_S of the plane, N/m (only selects the direct format).
+        timestep_s: The plant step dt, s.
+        inverse_inertia: ``A``, the largest eigenvalue of ``J M^-1 J^T`` of the tool point, 1/kg.
+        inverse_weight: ``A0``, MuJoCo's precomputed inverse inertia of the row, 1/kg.
+
+    Returns:
+        ``(solreffriction[0], solreffriction[1])``.
+    """
+    damping_Ns_per_m = FRICTION_DEADBEAT / (timestep_s * inverse_inertia)
+    return contact_solref(max(stiffness_N_per_m, 1.0), damping_Ns_per_m, inverse_weight)
 
 
 def _urdf_without_geometry(robot: RobotModel) -> str:
@@ -218,6 +256,9 @@ class MujocoPlant(Plant):
                 solref=contact_solref(
                     plane.stiffness_N_per_m, plane.damping_Ns_per_m, inverse_weight
                 ),
+                solreffriction=friction_solref(
+                    plane.stiffness_N_per_m, float(timestep_s), inverse_weight, inverse_weight
+                ),
                 solimp=[IMPEDANCE, IMPEDANCE, 0.001, 0.5, 2.0],
                 margin=0.0,
                 gap=0.0,
@@ -234,6 +275,15 @@ class MujocoPlant(Plant):
                 source=robot.urdf_path,
             )
         self._site = int(m.site(_SITE).id)
+        self._inverse_weight = inverse_weight
+        # (pair index = plane index, K_S) of the planes with friction.
+        self._friction_pairs = [
+            (i, plane.stiffness_N_per_m)
+            for i, (plane, mu_i) in enumerate(zip(planes, mu, strict=True))
+            if mu_i > 0.0
+        ]
+        self._jac = np.zeros((3, m.nv))
+        self._m_inv_jt = np.zeros((3, m.nv))
         self._tool_geom = int(m.geom(_TOOL_GEOM).id)
         self._force6 = np.zeros(6)
         self._zero3 = np.zeros(3)
@@ -270,6 +320,8 @@ class MujocoPlant(Plant):
         if m.opt.timestep != dt_s:
             m.opt.timestep = dt_s
         d.qfrc_applied[self._qvel] = tau_Nm
+        if self._friction_pairs:
+            self._update_friction(dt_s)
         # mj_step2 reuses the position and velocity stages of the current state (computed by the
         # previous call), solves the contacts under tau and integrates (semi-implicit Euler).
         mujoco.mj_step2(m, d)
@@ -278,6 +330,19 @@ class MujocoPlant(Plant):
         mujoco.mj_forwardSkip(m, d, mujoco.mjtStage.mjSTAGE_VEL, 0)
         self._state = self._observe()
         return self._state
+
+    def _update_friction(self, dt_s: float) -> None:
+        """The friction rows' damping from the tool's inverse inertia at the current state
+        (:func:`friction_solref`), for the contacts of the next state."""
+        m, d = self.model, self.data
+        mujoco.mj_jacSite(m, d, self._jac, None, self._site)
+        self._m_inv_jt[:] = self._jac
+        mujoco.mj_solveM(m, d, self._m_inv_jt, self._jac)  # M^-1 J^T, row by row
+        inverse_inertia = float(np.linalg.eigvalsh(self._jac @ self._m_inv_jt.T)[-1])
+        for pair, stiffness in self._friction_pairs:
+            m.pair_solreffriction[pair] = friction_solref(
+                stiffness, dt_s, inverse_inertia, self._inverse_weight
+            )
 
     def _observe(self) -> PlantState:
         """Joint state, tool pose (the site) and the tool's contact force of the current data."""
