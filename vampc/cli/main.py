@@ -1,7 +1,8 @@
 """The ``vampc`` command line: the parser and the dispatch to one module per sub-command.
 
 Sub-commands: ``run`` and ``scenarios`` (:mod:`vampc.cli.run`), ``compare``
-(:mod:`vampc.cli.compare`), ``bench`` (:mod:`vampc.cli.bench`), ``view`` (:mod:`vampc.cli.view`).
+(:mod:`vampc.cli.compare`), ``bench`` (:mod:`vampc.cli.bench`), ``view`` (:mod:`vampc.cli.view`),
+``sweep`` (:mod:`vampc.cli.sweep`).
 Each module's ``register(subparsers)`` adds its parser and sets ``func``, the command function.
 Exit codes (:func:`vampc.cli.common.run_command`, docs/reliability.md): 0 done; 1 a run that
 failed after it started (its partial log and ``metrics.json`` with ``"status": "failed"`` are
@@ -17,7 +18,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from vampc.cli import bench, compare, run, view
+from vampc.cli import bench, compare, run, sweep, view
 from vampc.cli.common import ArgumentParser, run_command
 
 __all__ = ["build_parser", "main"]
@@ -44,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     compare.register(subparsers)
     bench.register(subparsers)
     view.register(subparsers)
+    sweep.register(subparsers)
     return parser
 
 

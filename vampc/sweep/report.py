@@ -1,0 +1,218 @@
+"""The report of a sweep: ``summary.md``, the figures, and the worst runs as scenario files.
+
+``summary.md`` gives the runs per controller and status, the pass rate of each rule per
+controller, the percentiles (p5, p50, p95, max) of each numeric metric per controller, and the
+worst runs of each rule and the failed runs, each with the command that reproduces it alone
+(``vampc run OUT/worst/KEY.yaml -c CONTROLLER``; the file is the run's effective scenario as
+run, :meth:`~vampc.scenario.load.Scenario.to_yaml`). Figures (:mod:`vampc.sweep.figures`):
+metrics against each numeric varied parameter per controller, and a pass-rate heat map per rule
+for a sweep with exactly two grid axes. Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vampc._io import atomic_write_text
+from vampc.sweep.figures import is_number, metric_figure, pass_rate_heatmap
+from vampc.sweep.metrics import is_metric_column
+from vampc.sweep.spec import Run, SweepPlan
+
+__all__ = ["DEFAULT_FIGURE_METRICS", "percentiles", "write_report"]
+
+#: Metrics drawn against the varied parameters besides those of the rules.
+DEFAULT_FIGURE_METRICS = (
+    "convergence_time_s",
+    "force_overshoot_N",
+    "force_rms_error_N",
+    "max_commanded_torque_Nm",
+    "torque_limit_violation_Nm",
+    "image_rms_error_px",
+)
+_PERCENTILES = (5.0, 50.0, 95.0)
+
+
+def percentiles(values: Sequence[float]) -> tuple[float, float, float, float]:
+    """p5, p50, p95 and max of ``values`` (linear interpolation; NaN for none)."""
+    if not values:
+        return (math.nan,) * 4  # type: ignore[return-value]
+    arr = np.asarray(values, dtype=float)
+    p5, p50, p95 = (float(np.percentile(arr, q)) for q in _PERCENTILES)
+    return p5, p50, p95, float(arr.max())
+
+
+def _fmt(value: Any) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, float):
+        return f"{value:.4g}" if math.isfinite(value) else "n/a"
+    return str(value)
+
+
+def _params_text(run: Run) -> str:
+    parts = [f"{k}={_fmt(v)}" for k, v in run.params.items()]
+    if run.case is not None:
+        parts.insert(0, f"case={run.case}")
+    return ", ".join([*parts, f"seed={run.seed}"])
+
+
+def _write_worst(out: Path, plan: SweepPlan, run: Run) -> str:
+    """Write the run's scenario to ``OUT/worst/KEY.yaml``; returns the command that reruns it."""
+    from vampc.scenario.load import scenario_from_config
+    from vampc.scenario.schema import parse_scenario_dict
+
+    folder = out / "worst"
+    folder.mkdir(exist_ok=True)
+    scenario = scenario_from_config(
+        parse_scenario_dict(run.mapping, file=plan.scenario_path), plan.scenario_path
+    )
+    file = folder / f"{run.key}.yaml"
+    atomic_write_text(file, scenario.to_yaml(controller=run.controller))
+    return f"vampc run {file} -c {run.controller}"
+
+
+def _metric_columns(rows: Sequence[dict[str, Any]]) -> list[str]:
+    names: list[str] = []
+    for row in rows:
+        names += [c for c in row if c not in names and is_metric_column(c)]
+    return [c for c in names if any(is_number(r.get(c)) for r in rows)]
+
+
+def write_report(out: Path, plan: SweepPlan, rows: dict[str, dict[str, Any]]) -> Path:
+    """Write ``OUT/summary.md``, the figures and ``OUT/worst/*.yaml``.
+
+    Args:
+        out: The sweep's folder.
+        plan: The sweep.
+        rows: Its rows by key (runs without a row are counted as missing).
+
+    Returns:
+        The summary file.
+    """
+    runs = {r.key: r for r in plan.runs}
+    table = [rows[r.key] for r in plan.runs if r.key in rows]
+    controllers = list(plan.spec.controllers)
+    lines = [f"# Sweep `{plan.name}`", ""]
+    if plan.description:
+        lines += [plan.description, ""]
+    lines += [
+        f"Sweep file `{plan.file}`, base scenario `{plan.scenario_path}`; {len(plan.runs)} runs, "
+        f"{len(table)} with a row (`results.parquet`). Regenerate with "
+        f"`vampc sweep {plan.file} --out {out}` (runs already done are skipped).",
+        "",
+        "## Runs",
+        "",
+        "| controller | runs | completed | failed | lost | missing |",
+        "|---|---|---|---|---|---|",
+    ]
+    for c in controllers:
+        of_c = [r for r in plan.runs if r.controller == c]
+        statuses = [rows[r.key].get("status") for r in of_c if r.key in rows]
+        lines.append(
+            f"| {c} | {len(of_c)} | {statuses.count('completed')} | {statuses.count('failed')} "
+            f"| {statuses.count('lost')} | {len(of_c) - len(statuses)} |"
+        )
+    lines.append("")
+    if plan.rules:
+        lines += [
+            "## Rules",
+            "",
+            "A run passes a rule when it completed and its metric is a number that satisfies it.",
+            "",
+            "| rule | controller | passed | runs | pass rate |",
+            "|---|---|---|---|---|",
+        ]
+        for rule in plan.rules:
+            for c in controllers:
+                of_c = [r for r in table if r["controller"] == c]
+                passed = sum(_passes(rule, r) for r in of_c)
+                rate = f"{passed / len(of_c):.1%}" if of_c else "n/a"
+                lines.append(f"| `{rule.text}` | {c} | {passed} | {len(of_c)} | {rate} |")
+        lines.append("")
+    lines += [
+        "## Metrics (completed runs)",
+        "",
+        "| metric | controller | n | p5 | p50 | p95 | max |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    completed = [r for r in table if r.get("status") == "completed"]
+    for metric in _metric_columns(completed):
+        for c in controllers:
+            values = [
+                float(r[metric]) for r in completed if r["controller"] == c and is_number(r[metric])
+            ]
+            if values:
+                cells = " | ".join(_fmt(v) for v in percentiles(values))
+                lines.append(f"| `{metric}` | {c} | {len(values)} | {cells} |")
+    lines.append("")
+    lines += _worst_sections(out, plan, runs, table)
+    lines += _figures_section(out, plan, table, controllers)
+    summary = out / "summary.md"
+    atomic_write_text(summary, "\n".join(lines).rstrip() + "\n")
+    return summary
+
+
+def _passes(rule: Any, row: dict[str, Any]) -> bool:
+    return row.get("status") == "completed" and bool(rule.passes(row.get(rule.metric)))
+
+
+def _worst_sections(
+    out: Path, plan: SweepPlan, runs: dict[str, Run], table: list[dict[str, Any]]
+) -> list[str]:
+    lines: list[str] = []
+    n = plan.spec.worst_runs
+    for rule in plan.rules:
+        failing = [r for r in table if not _passes(rule, r)]
+        lines += [f"## Worst runs of `{rule.text}`", ""]
+        if not failing:
+            lines += ["Every run passes.", ""]
+            continue
+        failing.sort(key=lambda r: rule.badness(r.get(rule.metric)), reverse=True)
+        lines.append(f"{len(failing)} runs fail; the worst {min(n, len(failing))}:")
+        lines.append("")
+        for row in failing[:n]:
+            run = runs[row["key"]]
+            value = _fmt(row.get(rule.metric)) if row.get("status") == "completed" else "-"
+            lines.append(
+                f"- `{run.key}` {run.controller} ({_params_text(run)}): {rule.metric} = {value}, "
+                f"status {row.get('status')}; reproduce: `{_write_worst(out, plan, run)}`"
+            )
+        lines.append("")
+    failed = [r for r in table if r.get("status") != "completed"]
+    if failed:
+        lines += [f"## Failed runs ({len(failed)})", ""]
+        for row in failed[:n]:
+            run = runs[row["key"]]
+            lines.append(
+                f"- `{run.key}` {run.controller} ({_params_text(run)}): {row.get('status')}, "
+                f"{row.get('reason')}; reproduce: `{_write_worst(out, plan, run)}`"
+            )
+        lines.append("")
+    return lines
+
+
+def _figures_section(
+    out: Path, plan: SweepPlan, table: list[dict[str, Any]], controllers: list[str]
+) -> list[str]:
+    metrics = list(dict.fromkeys([*(r.metric for r in plan.rules), *DEFAULT_FIGURE_METRICS]))
+    files: list[Path] = []
+    for key in plan.axes:
+        values = {row.get(key) for row in table if is_number(row.get(key))}
+        if len(values) > 1:
+            figure = metric_figure(table, key, metrics, controllers, out)
+            if figure is not None:
+                files.append(figure)
+    grid = [k for k in plan.grid_keys if len({str(r.get(k)) for r in table}) > 1]
+    if len(grid) == 2:
+        for rule in plan.rules:
+            figure = pass_rate_heatmap(table, rule, grid[0], grid[1], controllers, out)
+            if figure is not None:
+                files.append(figure)
+    if not files:
+        return []
+    return ["## Figures", "", *(f"![{f.stem}]({f.name})" for f in files), ""]
