@@ -40,7 +40,7 @@ _PERCENTILES = (5.0, 50.0, 95.0)
 def percentiles(values: Sequence[float]) -> tuple[float, float, float, float]:
     """p5, p50, p95 and max of ``values`` (linear interpolation; NaN for none)."""
     if not values:
-        return (math.nan,) * 4  # type: ignore[return-value]
+        return (math.nan, math.nan, math.nan, math.nan)
     arr = np.asarray(values, dtype=float)
     p5, p50, p95 = (float(np.percentile(arr, q)) for q in _PERCENTILES)
     return p5, p50, p95, float(arr.max())
@@ -129,10 +129,10 @@ def write_report(out: Path, plan: SweepPlan, rows: dict[str, dict[str, Any]]) ->
         ]
         for rule in plan.rules:
             for c in controllers:
-                of_c = [r for r in table if r["controller"] == c]
-                passed = sum(_passes(rule, r) for r in of_c)
-                rate = f"{passed / len(of_c):.1%}" if of_c else "n/a"
-                lines.append(f"| `{rule.text}` | {c} | {passed} | {len(of_c)} | {rate} |")
+                rows_c = [r for r in table if r["controller"] == c]
+                passed = sum(_passes(rule, r) for r in rows_c)
+                rate = f"{passed / len(rows_c):.1%}" if rows_c else "n/a"
+                lines.append(f"| `{rule.text}` | {c} | {passed} | {len(rows_c)} | {rate} |")
         lines.append("")
     lines += [
         "## Metrics (completed runs)",
