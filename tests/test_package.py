@@ -23,7 +23,8 @@ def test_import_vampc_loads_no_heavy_module() -> None:
     code = (
         "import sys, vampc; "
         "heavy = [m for m in ('pinocchio', 'proxsuite', 'casadi', 'meshcat', 'matplotlib', "
-        "'pydantic') if m in sys.modules]; print(','.join(heavy))"
+        "'pydantic', 'dask', 'distributed', 'pyarrow') if m in sys.modules]; "
+        "print(','.join(heavy))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""

@@ -23,7 +23,7 @@ from vampc.sweep.figures import is_number, metric_figure, pass_rate_heatmap
 from vampc.sweep.metrics import is_metric_column
 from vampc.sweep.spec import Run, SweepPlan
 
-__all__ = ["DEFAULT_FIGURE_METRICS", "percentiles", "write_report"]
+__all__ = ["CASE_METRICS", "DEFAULT_FIGURE_METRICS", "percentiles", "write_report"]
 
 #: Metrics drawn against the varied parameters besides those of the rules.
 DEFAULT_FIGURE_METRICS = (
@@ -33,6 +33,16 @@ DEFAULT_FIGURE_METRICS = (
     "max_commanded_torque_Nm",
     "torque_limit_violation_Nm",
     "image_rms_error_px",
+)
+#: Metrics of the per-case table (besides those of the rules): the robustness table's columns
+#: that today's metrics give.
+CASE_METRICS = (
+    "convergence_time_s",
+    "force_overshoot_N",
+    "peak_normal_force_N",
+    "max_commanded_torque_Nm",
+    "torque_limit_violation_Nm",
+    "image_bound_violation_px",
 )
 _PERCENTILES = (5.0, 50.0, 95.0)
 
@@ -134,6 +144,7 @@ def write_report(out: Path, plan: SweepPlan, rows: dict[str, dict[str, Any]]) ->
                 rate = f"{passed / len(rows_c):.1%}" if rows_c else "n/a"
                 lines.append(f"| `{rule.text}` | {c} | {passed} | {len(rows_c)} | {rate} |")
         lines.append("")
+    lines += _cases_section(plan, table)
     lines += [
         "## Metrics (completed runs)",
         "",
@@ -155,6 +166,46 @@ def write_report(out: Path, plan: SweepPlan, rows: dict[str, dict[str, Any]]) ->
     summary = out / "summary.md"
     atomic_write_text(summary, "\n".join(lines).rstrip() + "\n")
     return summary
+
+
+def _cell(rows: list[dict[str, Any]], metric: str) -> str:
+    """``median (max)`` of a metric over rows (``never``-style null counts shown as n/a)."""
+    values = [float(r[metric]) for r in rows if is_number(r.get(metric))]
+    missing = len(rows) - len(values)
+    if not values:
+        return "n/a"
+    text = _fmt(float(np.median(values)))
+    if len(rows) > 1:
+        text += f" ({_fmt(max(values))})"
+    return text + (f", {missing} n/a" if missing else "")
+
+
+def _cases_section(plan: SweepPlan, table: list[dict[str, Any]]) -> list[str]:
+    """One row per case and controller: runs, runs passing every rule, and the median (max)
+    of the rule metrics and :data:`CASE_METRICS` over its runs (seeds, samples, grid)."""
+    if not plan.spec.cases:
+        return []
+    metrics = list(dict.fromkeys([*(r.metric for r in plan.rules), *CASE_METRICS]))
+    lines = [
+        "## Cases",
+        "",
+        "Median (max) over each case's runs; n/a: the metric has no value (e.g. the approach "
+        "never converged) or the run did not complete.",
+        "",
+        "| case | controller | runs | pass all rules | " + " | ".join(metrics) + " |",
+        "|---|---|---|---|" + "---|" * len(metrics),
+    ]
+    for case in plan.spec.cases:
+        for c in plan.spec.controllers:
+            rows = [r for r in table if r.get("case") == case.name and r["controller"] == c]
+            if not rows:
+                continue
+            passed = sum(all(_passes(rule, r) for rule in plan.rules) for r in rows)
+            cells = " | ".join(
+                _cell([r for r in rows if r.get("status") == "completed"], m) for m in metrics
+            )
+            lines.append(f"| {case.name} | {c} | {len(rows)} | {passed} | {cells} |")
+    return [*lines, ""]
 
 
 def _passes(rule: Any, row: dict[str, Any]) -> bool:

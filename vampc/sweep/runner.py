@@ -111,13 +111,10 @@ class RunTask:
 
 
 def _head(task: RunTask) -> dict[str, Any]:
-    return {
-        "key": task.key,
-        "controller": task.controller,
-        "seed": task.seed,
-        "case": task.case,
-        **task.params,
-    }
+    head: dict[str, Any] = {"key": task.key, "controller": task.controller, "seed": task.seed}
+    if task.case is not None:
+        head["case"] = task.case
+    return {**head, **task.params}
 
 
 def run_task(task: RunTask) -> dict[str, Any]:
@@ -127,9 +124,10 @@ def run_task(task: RunTask) -> dict[str, Any]:
         task: The run.
 
     Returns:
-        The row: key, controller, seed, case, the varied values, ``status`` (``completed`` or
-        ``failed``), ``reason`` (None, or one line: ``t = T s: REASON`` for a run that failed
-        after it started), ``failed_at_s``, ``wall_time_s`` (of the whole task, s) and the
+        The row: key, controller, seed, case (with cases), the varied values, ``status``
+        (``completed`` or ``failed``), ``reason`` (None, or one line: ``t = T s: REASON`` for a
+        run that failed after it started), ``failed_at_s``, ``wall_time_s`` (of the whole task,
+        s) and the
         flattened metrics (of the rows done, for a failed run, where they can be computed).
     """
     from vampc.analysis.metrics import compute_metrics
@@ -250,7 +248,7 @@ def write_results(out: Path, plan: SweepPlan, rows: dict[str, dict[str, Any]]) -
     head = ["key", "controller", "seed", *(["case"] if plan.spec.cases else [])]
     names = [*head, *plan.axes, "status", "reason", "failed_at_s", "wall_time_s"]
     for row in selected:
-        names += [c for c in row if c not in names and c != "case"]
+        names += [c for c in row if c not in names]
     names = list(dict.fromkeys(names))  # a varied key named like a run column appears once
     table = pa.table({name: _column([row.get(name) for row in selected]) for name in names})
     file = out / RESULTS_FILE
@@ -295,13 +293,16 @@ def lock_folder(out: Path) -> Iterator[None]:
 # -- the engine ---------------------------------------------------------------------------------
 
 
-def start_client(scheduler: str | None = None, workers: int | None = None) -> tuple[Any, Any]:
+def start_client(
+    scheduler: str | None = None, workers: int | None = None, *, timeout_s: float = 20.0
+) -> tuple[Any, Any]:
     """A Dask client: connected to ``scheduler``, or to a new ``LocalCluster``.
 
     Args:
         scheduler: A scheduler's address (``tcp://HOST:8786``), or None for a local cluster.
         workers: Worker processes of the local cluster (one thread each); default
             ``os.cpu_count()``.
+        timeout_s: How long to try to reach ``scheduler``, s.
 
     Returns:
         ``(client, cluster)``; ``cluster`` is None for a scheduler given by address (close both
@@ -315,7 +316,7 @@ def start_client(scheduler: str | None = None, workers: int | None = None) -> tu
 
     if scheduler is not None:
         try:
-            return distributed.Client(scheduler, timeout="20s"), None
+            return distributed.Client(scheduler, timeout=f"{timeout_s}s"), None
         except OSError as e:
             raise ConfigError(
                 f"cannot reach the Dask scheduler {scheduler}: {e}", key="--scheduler"

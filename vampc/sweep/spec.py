@@ -80,10 +80,13 @@ class Case:
     Attributes:
         name: The case's name (the ``case`` column of the results).
         set: Dotted scenario key -> value, as in ``vary`` but one value each.
+        seeds: The case's own seeds (e.g. several for a noisy case, one for a noise-free one);
+            default the sweep's ``seeds``.
     """
 
     name: str
     set: dict[str, Any] = Field(default_factory=dict)
+    seeds: list[NonNegativeInt] | None = None
 
 
 @params_dataclass
@@ -522,6 +525,8 @@ def load_sweep(path: str | Path) -> SweepPlan:
                 parse_key(key)
             except ValueError as e:
                 raise ConfigError(str(e), file=file, key=f"cases.{i}.set.{key}") from e
+        if case.seeds is not None and not case.seeds:
+            raise ConfigError("give at least one seed", file=file, key=f"cases.{i}.seeds")
     if len({c.name for c in spec.cases}) != len(spec.cases):
         raise ConfigError("case names must be unique", file=file, key="cases")
     rules = tuple(_parse_rule(m, t, file) for m, t in spec.rules.items())
@@ -543,7 +548,8 @@ def load_sweep(path: str | Path) -> SweepPlan:
 
 def _run_count(plan: SweepPlan) -> int:
     spec = plan.spec
-    count = max(1, len(spec.cases)) * len(spec.seeds) * len(spec.controllers)
+    seeds = [len(c.seeds or spec.seeds) for c in spec.cases] or [len(spec.seeds)]
+    count = sum(seeds) * len(spec.controllers)
     samples = 1
     for axis in plan.axes.values():
         if isinstance(axis, DistributionAxis):
@@ -592,7 +598,7 @@ def expand(plan: SweepPlan, base: dict[str, Any]) -> list[Run]:
                 params = dict(zip(grid_keys, point, strict=True))
                 params.update({k: draws[k][sample] for k in dist_keys})
                 params = {k: params[k] for k in plan.axes}  # the file's order
-                for seed in spec.seeds:
+                for seed in (case.seeds if case is not None else None) or spec.seeds:
                     for controller in spec.controllers:
                         mapping = copy.deepcopy(base)
                         overrides: list[tuple[str, str, Any]] = []

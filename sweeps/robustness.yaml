@@ -1,0 +1,30 @@
+# The robustness table (issue 8, item 6): one case per row, for proposed, classical and PVFC.
+# `vampc sweep sweeps/robustness.yaml --out runs/sweep-robustness`; the Cases table of
+# runs/sweep-robustness/summary.md is the table (docs/sweeps.md).
+#
+# Rows left out until the scenario has the model-mismatch keys of issue 8 (today the plant and
+# the controller share one model, so these would change the truth, not the model): wall
+# stiffness x0.3 / x3 and plane offset +-5 mm (the controller's environment), link masses
+# +-10 % (its robot), focal length +-5 %, principal point +-10 px, camera pose 1 cm / 1 degree
+# (its camera). The columns settled force error and release time need issue 8's metrics.
+description: "Robustness of the paper case to sensor noise, bias, torque limit and start pose"
+scenario: ../scenarios/two_link_paper.yaml
+controllers: [proposed, classical, pvfc]
+seeds: [0]
+cases:
+  - {name: nominal}
+  - {name: force noise 0.02 N, set: {force_sensor.noise_std_N: 0.02}, seeds: [0, 1, 2]}
+  - {name: force noise 0.1 N, set: {force_sensor.noise_std_N: 0.1}, seeds: [0, 1, 2]}
+  - {name: force noise 0.3 N, set: {force_sensor.noise_std_N: 0.3}, seeds: [0, 1, 2]}
+  - {name: force bias +0.2 N, set: {force_sensor.bias_N: [0.2, 0.0, 0.0]}}
+  - {name: force bias -0.2 N, set: {force_sensor.bias_N: [-0.2, 0.0, 0.0]}}
+  - {name: pixel noise 1 px, set: {camera.pixel_noise_std_px: 1.0}, seeds: [0, 1, 2]}
+  - {name: torque limit 18 N m, set: {robot.torque_limit_Nm: 18.0}}
+  - {name: "start q0 + (0.1, 0) rad", set: {initial_state.q_rad: [1.1471975511965976, -1.0471975511965976]}}
+  - {name: "start q0 + (-0.1, 0.1) rad", set: {initial_state.q_rad: [0.9471975511965976, -0.9471975511965976]}}
+  - {name: "start q0 + (0, -0.2) rad", set: {initial_state.q_rad: [1.0471975511965976, -1.2471975511965976]}}
+rules:
+  torque_limit_violation_Nm: "<= 0"
+  image_bound_violation_px: "<= 0"
+  convergence_time_s: "<= 1.2"
+  force_overshoot_N: "<= 0.5"          # delta_f of Eq. 28; issue 8 allows + 3 sigma of the noise
