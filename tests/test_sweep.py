@@ -20,6 +20,7 @@ import yaml
 from vampc.cli.main import main
 from vampc.errors import ConfigError
 from vampc.sweep.metrics import TIMING_COLUMNS
+from vampc.sweep.report import write_report
 from vampc.sweep.runner import (
     ROWS_FILE,
     RunTask,
@@ -479,3 +480,76 @@ def test_a_killed_sweep_resumes_without_losing_or_rerunning_a_row(tmp_path: Path
     for key, row in before.items():  # the rows on disk when it was killed are kept as they were
         assert after[key]["wall_time_s"] == row["wall_time_s"]
     assert (out / "summary.md").is_file()
+
+
+# -- the report ------------------------------------------------------------------------------------
+
+
+def serial_sweep(plan: SweepPlan) -> dict[str, dict[str, Any]]:
+    """Every run of ``plan`` in this process, by key."""
+    return {run.key: run_task(RunTask.of(run, plan, None)) for run in plan.runs}
+
+
+def test_the_report_gives_pass_rates_worst_runs_and_a_heat_map(tmp_path: Path) -> None:
+    body = {
+        "controllers": ["proposed"],
+        "vary": {
+            "simulation.duration_s": [0.4],
+            "force_sensor.noise_std_N": [0.0, 0.05],
+            # 5 N m: the elastic MPC QP becomes infeasible at t ~ 0.26 s
+            "robot.torque_limit_Nm": [20.0, 5.0],
+        },
+        "rules": {"torque_limit_violation_Nm": "<= 0", "max_commanded_torque_Nm": "<= 100"},
+        "worst_runs": 5,
+    }
+    plan = load_sweep(write_sweep(tmp_path, body))
+    rows = serial_sweep(plan)
+    assert sorted(r["status"] for r in rows.values()) == ["completed"] * 2 + ["failed"] * 2
+    summary = write_report(tmp_path, plan, rows).read_text()
+    assert "| proposed | 4 | 2 | 2 | 0 | 0 |" in summary  # runs, completed, failed, lost, missing
+    # a failed run fails every rule
+    assert "| `torque_limit_violation_Nm <= 0` | proposed | 2 | 4 | 50.0% |" in summary
+    assert "| `max_commanded_torque_Nm <= 100` | proposed | 2 | 4 | 50.0% |" in summary
+    failed = sorted(k for k, r in rows.items() if r["status"] == "failed")
+    for key in failed:
+        command = f"`vampc run {tmp_path / 'worst' / key}.yaml -c proposed`"
+        assert summary.count(command) == 3  # worst of both rules, and failed
+        assert (tmp_path / "worst" / f"{key}.yaml").is_file()
+    assert sorted(p.stem for p in (tmp_path / "worst").iterdir()) == failed
+    assert "## Failed runs (2)" in summary and "infeasible" in summary
+    # the percentiles of the completed runs (two: p50 is their mean, max their max)
+    torques = [r["max_commanded_torque_Nm"] for r in rows.values() if r["status"] == "completed"]
+    p50, top = (sum(torques) / 2, max(torques))
+    assert "| `max_commanded_torque_Nm` | proposed | 2 | " in summary
+    line = next(x for x in summary.splitlines() if x.startswith("| `max_commanded_torque_Nm`"))
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert float(cells[4]) == pytest.approx(p50, rel=1e-3)
+    assert float(cells[6]) == pytest.approx(top, rel=1e-3)
+    # two grid axes (the duration has one value): a heat map per rule
+    assert (tmp_path / "heatmap-torque_limit_violation_Nm.png").is_file()
+    assert (tmp_path / "param-force_sensor_noise_std_N.png").is_file()
+    assert "![heatmap-max_commanded_torque_Nm](heatmap-max_commanded_torque_Nm.png)" in summary
+
+
+def test_the_report_has_one_row_per_case(tmp_path: Path) -> None:
+    body = {
+        "controllers": ["ibvs", "pvfc"],
+        "vary": {"simulation.duration_s": [0.2]},
+        "cases": [
+            {"name": "nominal"},
+            {"name": "noisy camera", "set": {"camera.pixel_noise_std_px": 1.0}, "seeds": [0, 1]},
+        ],
+        "rules": {"image_bound_violation_px": "<= 0"},
+    }
+    plan = load_sweep(write_sweep(tmp_path, body))
+    rows = serial_sweep(plan)
+    summary = write_report(tmp_path, plan, rows).read_text()
+    section = summary.split("## Cases")[1].split("\n## ")[0]
+    table = [x for x in section.splitlines() if x.startswith("| ")]
+    assert table[0].startswith("| case | controller | runs | pass all rules | ")
+    assert [x.split(" | ")[:3] for x in table[1:]] == [
+        ["| nominal", "ibvs", "1"],
+        ["| nominal", "pvfc", "1"],
+        ["| noisy camera", "ibvs", "2"],
+        ["| noisy camera", "pvfc", "2"],
+    ]
