@@ -2,8 +2,8 @@
 
 - :mod:`vampc.cli.main`: the parser and the dispatch (:func:`main`, the console script);
 - :mod:`vampc.cli.run`: ``vampc run`` and ``vampc scenarios``;
-- :mod:`vampc.cli.compare`, :mod:`vampc.cli.bench`, :mod:`vampc.cli.view`: the other
-  sub-commands;
+- :mod:`vampc.cli.compare`, :mod:`vampc.cli.bench`, :mod:`vampc.cli.view`,
+  :mod:`vampc.cli.sweep`: the other sub-commands;
 - :mod:`vampc.cli.common`: what they share (options, run output, exit codes).
 
 Imports run one way: ``main`` -> sub-command modules -> ``common``.

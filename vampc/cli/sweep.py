@@ -40,6 +40,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from vampc.sweep.runner import lock_folder, run_sweep, start_client
     from vampc.sweep.spec import load_sweep, validate_plan
 
+    if args.workers is not None and args.scheduler is not None:
+        raise ConfigError(
+            "--workers sizes the LocalCluster; with --scheduler the cluster's own workers run",
+            key="--workers",
+        )
     if args.workers is not None and args.workers < 1:
         raise ConfigError(f"needs at least 1 worker, got {args.workers}", key="--workers")
     plan = load_sweep(args.sweep)
