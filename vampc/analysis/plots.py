@@ -20,7 +20,8 @@ contact planes and controller parameters):
     Applied (solid) and commanded (dashed) joint torques, one subplot per joint, the region
     beyond the torque limits shaded red (Fig. 5B).
 
-Only this module imports matplotlib. It draws on :class:`matplotlib.figure.Figure` objects
+Only this module (and the sweep report's figures, :mod:`vampc.sweep.figures`) imports
+matplotlib. It draws on :class:`matplotlib.figure.Figure` objects
 (rendered by the Agg / SVG canvases on save), never through ``pyplot``'s global state, so it runs
 headless and from several threads at once.
 """
