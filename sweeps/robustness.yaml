@@ -1,13 +1,13 @@
 # The robustness table (issue 8, item 6): one case per row, for proposed, classical and PVFC.
-# `vampc sweep sweeps/robustness.yaml --out runs/sweep-robustness`; the Cases table of
-# runs/sweep-robustness/summary.md is the table (docs/sweeps.md).
+# `vampc sweep sweeps/robustness.yaml` rewrites docs/robustness.md (its rules and cases tables); the
+# full report is runs/sweep-robustness/summary.md (docs/sweeps.md).
 #
 # Rows left out until the scenario has the model-mismatch keys of issue 8 (today the plant and
 # the controller share one model, so these would change the truth, not the model): wall
 # stiffness x0.3 / x3 and plane offset +-5 mm (the controller's environment), link masses
 # +-10 % (its robot), focal length +-5 %, principal point +-10 px, camera pose 1 cm / 1 degree
 # (its camera). The columns settled force error and release time need issue 8's metrics.
-description: "Robustness of the paper case to sensor noise, bias, torque limit and start pose"
+description: "Robustness of the paper case to sensor noise, bias, torque limit and start pose (the model-mismatch rows of issue 8 come with its mismatch keys)"
 scenario: ../scenarios/two_link_paper.yaml
 controllers: [proposed, classical, pvfc]
 seeds: [0]
@@ -23,6 +23,7 @@ cases:
   - {name: "start q0 + (0.1, 0) rad", set: {initial_state.q_rad: [1.1471975511965976, -1.0471975511965976]}}
   - {name: "start q0 + (-0.1, 0.1) rad", set: {initial_state.q_rad: [0.9471975511965976, -0.9471975511965976]}}
   - {name: "start q0 + (0, -0.2) rad", set: {initial_state.q_rad: [1.0471975511965976, -1.2471975511965976]}}
+publish: ../docs/robustness.md              # the table page, rewritten by each run of this sweep
 rules:
   torque_limit_violation_Nm: "<= 0"
   image_bound_violation_px: "<= 0"

@@ -109,6 +109,9 @@ class SweepFile:
         name: The sweep's name (default: the file's stem).
         description: One line for the report.
         worst_runs: How many of the worst runs per rule the report lists.
+        publish: A Markdown page (path relative to the sweep file, e.g.
+            ``../docs/robustness.md``) that each run of the sweep rewrites with its rules and
+            cases tables (default: none).
     """
 
     scenario: str
@@ -121,6 +124,7 @@ class SweepFile:
     name: str | None = None
     description: str = ""
     worst_runs: PositiveInt = 3
+    publish: str | None = None
 
 
 @params_dataclass
