@@ -340,9 +340,10 @@ def _build_robot(config: ScenarioConfig, file: Path | None) -> RobotModel:
     rc = config.robot
     kwargs: dict[str, Any] = {
         "gravity_world": rc.gravity_m_s2,
-        "active_joints": rc.active_joints,
         "locked_q": dict(rc.locked_q_rad) or None,
     }
+    if rc.active_joints is not None:  # else the robot's default (the Panda: its 7 arm joints)
+        kwargs["active_joints"] = rc.active_joints
     limits = {
         key: getattr(rc, key)
         for key in (

@@ -1,0 +1,72 @@
+# Eye-in-hand: a Panda with a wrist camera servos on four points of a target on a table, then
+# presses 10 N on the table while sliding 4 cm along it (a polishing pass), on the MuJoCo plant
+# with Coulomb friction (mu = 0.3). The points are fixed in the world; the camera rides on the
+# tool, 6 cm ahead of it and 15 cm above it, looking straight down at the target.
+name: panda_eye_in_hand
+description: "Panda (example-robot-data), wrist camera on four table points, 10 N polishing pass, MuJoCo, mu = 0.3"
+
+robot:
+  example_robot_data: panda
+  # Joint 3 is locked at 0 (its value in every pose here): a camera pose pins 6 joints, and with
+  # all 7 the MPC (no posture term) lets the self-motion drift (1.5 rad/s on joints 1 and 3 by
+  # 0.5 s) until its predictions fail (t = 3.1 s with q_u = 0.001, 1.2 s with q_u = 0.1).
+  active_joints: [panda_joint1, panda_joint2, panda_joint4, panda_joint5, panda_joint6, panda_joint7]
+  locked_q_rad: {panda_joint3: 0.0}        # the fingers are locked too (closed, 0)
+  ee_frame: panda_hand_tcp                 # between the fingertips: the point that touches
+  gravity_m_s2: [0.0, 0.0, -9.81]
+  acceleration_limit_rad_s2: 5.0           # torque and velocity limits from the URDF
+
+initial_state:                             # tool at (0.47, -0.05, 0.25) m, pointing down
+  q_rad: [-0.1060, -0.1191, -2.4244, 0.0, 2.3054, 0.6794]
+
+camera:
+  resolution_px: [640, 480]
+  fx_px: 600.0
+  frame_rate_Hz: 50.0
+  eye_in_hand:                             # tool frame: x = world x, y = -world y, z down
+    frame: panda_hand_tcp                  # the mount frame must be the end effector (the path)
+    position_m: [0.06, 0.0, -0.15]         # optical axis = the tool's z axis (straight down)
+
+features:                                  # a 4 cm square on the table, 6 cm ahead of the pass
+  frame: world
+  points_m: [[0.58, 0.02, 0.10], [0.54, 0.02, 0.10], [0.54, -0.02, 0.10], [0.58, -0.02, 0.10]]
+
+environment:
+  planes:
+    - point_world_m: [0.0, 0.0, 0.10]
+      normal_world: [0.0, 0.0, 1.0]        # free space above the table
+      stiffness_N_per_m: 10000.0
+      damping_Ns_per_m: 0.57
+      friction: 0.3                        # Coulomb, MuJoCo only
+
+trajectory:
+  rpy_rad: [3.141592653589793, 0.0, 0.0]   # the tool pointing straight down
+  phases:
+    - {name: approach, kind: hold, start_s: 0.0, end_s: 1.5, from_m: [0.50, -0.02, 0.10]}
+    - {name: interaction, kind: linear, start_s: 1.5, end_s: 5.0,
+       from_m: [0.50, -0.02, 0.10], to_m: [0.50, 0.02, 0.10]}
+
+force_command:
+  direction_world: [0.0, 0.0, -1.0]
+  segments:
+    - {start_s: 2.0, end_s: 4.0, force_N: 10.0}
+
+controller:
+  name: proposed
+  params:
+    proposed:
+      force_tolerance_N: 0.5               # delta_f of Eq. 28
+      # q_u: the default 0.001. With 6 joints the features pin the arm and the QP is well
+      # conditioned; q_u = 0.1 (the 7-joint remedy of issue 10) fails here at t = 1.18 s
+      # (elastic QP infeasible). Checked also from a start at (0.52, -0.06, 0.28) m and at 15 N.
+      admittance: {stiffness_N_per_m: 0.0} # Eq. 16-19, pure-damper K_S
+      sqp: {mode: rti}
+
+simulation:
+  duration_s: 5.0
+  plant_rate_Hz: 1000.0
+  seed: 0
+  engine: mujoco
+
+metrics:
+  convergence_tolerance_px: 5.0
