@@ -210,7 +210,8 @@ def test_a_missing_path_is_not_taken_for_a_shipped_name(tmp_path: Path) -> None:
     expect_load_error(
         tmp_path / "two_link_paper",
         None,
-        r"scenario file not found, nor a shipped scenario name \(shipped: panda_eye_in_hand, two_link_paper, ",
+        r"scenario file not found, nor a shipped scenario name "
+        r"\(shipped: panda_eye_in_hand, two_link_paper, ",
     )
 
 
