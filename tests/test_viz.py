@@ -638,22 +638,25 @@ def test_live_viewer_in_chromium(
 
 @pytest.mark.browser
 @needs_chromium
-def test_mujoco_run_html_replay_in_chromium(tmp_path: Path, shots: Path) -> None:
-    """A MuJoCo run (ur5_table_mujoco, 0.3 s) replayed by ``vampc run --html``: the UR5 shows."""
+@pytest.mark.parametrize("scenario_name", ["ur5_table_mujoco", "panda_eye_in_hand"])
+def test_mujoco_run_html_replay_in_chromium(
+    tmp_path: Path, shots: Path, scenario_name: str
+) -> None:
+    """A MuJoCo run (0.3 s) replayed by ``vampc run --html``: the robot's meshes show."""
     from vampc.cli.main import main
     from vampc.viz import load_run, write_replay_html
 
-    run_dir, html = tmp_path / "run", shots / "ur5_mujoco_static.html"
-    argv = ["run", "ur5_table_mujoco", "--duration", "0.3", "--out", str(run_dir)]
+    run_dir, html = tmp_path / "run", shots / f"{scenario_name}_static.html"
+    argv = ["run", scenario_name, "--duration", "0.3", "--no-plots", "--out", str(run_dir)]
     assert main([*argv, "--html", str(html)]) == 0
     with_robot = read_png(
         screenshot(html.resolve().as_uri(), html.with_suffix(".png"), budget_ms=3000)
     )
     scenario, data = load_run(run_dir)
     empty_html = write_replay_html(
-        shots / "ur5_mujoco_no_robot.html", scenario, data, play=False, show_robot=False
+        shots / f"{scenario_name}_no_robot.html", scenario, data, play=False, show_robot=False
     )
     empty = read_png(screenshot(empty_html.resolve().as_uri(), empty_html.with_suffix(".png")))
     _assert_not_blank(with_robot)
     robot_pixels = differing_pixels(with_robot, empty)
-    assert robot_pixels > 30000, f"the UR5 meshes cover only {robot_pixels} px"
+    assert robot_pixels > 30000, f"the {scenario_name} meshes cover only {robot_pixels} px"
