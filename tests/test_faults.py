@@ -186,7 +186,7 @@ def test_occluding_a_point_that_does_not_exist_is_refused(write_scenario) -> Non
         (
             {"camera": {"drop_windows": [{"start_s": 2.0, "end_s": 1.0}]}},
             "faults.camera.drop_windows.0.end_s",
-            "> start_s",
+            "must be after start_s",
         ),
         (
             {"feature_occlusions": [{"point": -1, "start_s": 0.0, "end_s": 1.0}]},
@@ -196,7 +196,7 @@ def test_occluding_a_point_that_does_not_exist_is_refused(write_scenario) -> Non
         (
             {"force_sensor_dropouts": [{"start_s": 1.0, "end_s": 1.0}]},
             "faults.force_sensor_dropouts.0.end_s",
-            "> start_s",
+            "must be after start_s",
         ),
         ({"camera": {"drop_rate": 0.5}}, "faults.camera.drop_rate", "unknown key"),
     ],

@@ -80,6 +80,15 @@ def _frozen(cls: type) -> Any:
     return dataclass(frozen=True, config=_CONFIG)(cls)
 
 
+def _end_after_start(value: float, info: ValidationInfo) -> float:
+    """``end_s`` of a time interval must come after its ``start_s`` (the one check of phases,
+    force segments and fault windows)."""
+    start = info.data.get("start_s")
+    if start is not None and not value > start:
+        raise ValueError(f"must be after start_s = {start}, got {value}")
+    return value
+
+
 @_frozen
 class RobotConfig:
     """The robot: a URDF (path relative to the scenario file) or an example-robot-data name.
@@ -321,13 +330,7 @@ class PhaseConfig:
     from_m: Vec3
     to_m: Vec3 | None = None
 
-    @field_validator("end_s")
-    @classmethod
-    def _after_start(cls, value: float, info: ValidationInfo) -> float:
-        start = info.data.get("start_s")
-        if start is not None and not value > start:
-            raise ValueError(f"must be after start_s = {start}, got {value}")
-        return value
+    _after_start = field_validator("end_s")(_end_after_start)
 
 
 @_frozen
@@ -358,13 +361,7 @@ class ForceSegmentConfig:
     end_s: PositiveNum
     force_N: NonNegativeNum
 
-    @field_validator("end_s")
-    @classmethod
-    def _after_start(cls, value: float, info: ValidationInfo) -> float:
-        start = info.data.get("start_s")
-        if start is not None and not value > start:
-            raise ValueError(f"must be after start_s = {start}, got {value}")
-        return value
+    _after_start = field_validator("end_s")(_end_after_start)
 
 
 @_frozen
@@ -444,13 +441,7 @@ class FaultWindowConfig:
     start_s: NonNegativeNum
     end_s: NonNegativeNum
 
-    @field_validator("end_s")
-    @classmethod
-    def _after_start(cls, value: float, info: ValidationInfo) -> float:
-        start = info.data.get("start_s")
-        if start is not None and not value > start:
-            raise ValueError(f"must be > start_s ({start}), got {value}")
-        return value
+    _after_start = field_validator("end_s")(_end_after_start)
 
 
 @_frozen
