@@ -75,23 +75,13 @@ class RunTask:
     """What a worker needs for one run (picklable: plain data).
 
     Attributes:
-        key: The run's key.
-        controller: The controller's name.
-        seed: ``simulation.seed``.
-        case: The case's name, or None.
-        params: Varied key -> value.
-        mapping: The effective scenario.
+        run: The run (key, controller, seed, case, varied values, effective scenario).
         scenario_path: The base scenario file (absolute; relative URDF paths resolve from it).
         log_dir: Folder to write ``trajectory.csv`` and ``scenario.yaml`` into (``--keep-logs``),
             or None.
     """
 
-    key: str
-    controller: str
-    seed: int
-    case: str | None
-    params: dict[str, Any]
-    mapping: dict[str, Any]
+    run: Run
     scenario_path: str
     log_dir: str | None = None
 
@@ -99,22 +89,18 @@ class RunTask:
     def of(cls, run: Run, plan: SweepPlan, log_root: Path | None) -> RunTask:
         """The task of ``run``; its log goes to ``log_root/KEY`` if ``log_root`` is given."""
         return cls(
-            key=run.key,
-            controller=run.controller,
-            seed=run.seed,
-            case=run.case,
-            params=run.params,
-            mapping=run.mapping,
+            run=run,
             scenario_path=str(plan.scenario_path),
             log_dir=None if log_root is None else str(log_root.resolve() / run.key),
         )
 
 
 def _head(task: RunTask) -> dict[str, Any]:
-    head: dict[str, Any] = {"key": task.key, "controller": task.controller, "seed": task.seed}
-    if task.case is not None:
-        head["case"] = task.case
-    return {**head, **task.params}
+    run = task.run
+    head: dict[str, Any] = {"key": run.key, "controller": run.controller, "seed": run.seed}
+    if run.case is not None:
+        head["case"] = run.case
+    return {**head, **run.params}
 
 
 def run_task(task: RunTask) -> dict[str, Any]:
@@ -143,8 +129,8 @@ def run_task(task: RunTask) -> dict[str, Any]:
     status, reason, failed_at = "completed", None, None
     try:
         path = Path(task.scenario_path)
-        scenario = scenario_from_config(parse_scenario_dict(task.mapping, file=path), path)
-        log = simulate(scenario, task.controller)
+        scenario = scenario_from_config(parse_scenario_dict(task.run.mapping, file=path), path)
+        log = simulate(scenario, task.run.controller)
     except SimulationFailed as e:
         log, status, failed_at = e.log, "failed", float(e.time_s or 0.0)
         reason = f"t = {failed_at:.4f} s: {e.reason}"
@@ -162,7 +148,7 @@ def run_task(task: RunTask) -> dict[str, Any]:
             folder.mkdir(parents=True, exist_ok=True)
             log.write_csv(folder / "trajectory.csv")
             atomic_write_text(
-                folder / "scenario.yaml", scenario.to_yaml(controller=task.controller)
+                folder / "scenario.yaml", scenario.to_yaml(controller=task.run.controller)
             )
     row.update(status=status, reason=reason, failed_at_s=failed_at)
     row["wall_time_s"] = time.perf_counter() - start
