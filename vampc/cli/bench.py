@@ -43,6 +43,7 @@ from vampc.cli.common import (
 
 if TYPE_CHECKING:
     from vampc.controllers.mpc.controller import MPCStep
+    from vampc.scenario.load import Scenario
 
 __all__ = ["TARGETS", "cmd_bench", "machine_info", "register", "run_bench"]
 
@@ -125,7 +126,7 @@ def _replay(solver: Any, calls: list[tuple[Any, Any]]) -> list[float]:
 
 
 def run_bench(
-    scenario_path: str | Path | None = None,
+    scenario: Scenario | str | Path | None = None,
     *,
     repeats: int = 3,
     ipopt: bool = True,
@@ -135,7 +136,8 @@ def run_bench(
     """Run the benchmark and return the content of ``bench.json``.
 
     Args:
-        scenario_path: Scenario file (default: the two-link paper scenario).
+        scenario: A loaded scenario, or a scenario file or shipped name (default: the two-link
+            paper scenario).
         repeats: Replays of the ProxSuite sequence (each step's fastest time is kept).
         ipopt: Also replay the sequence through IPOPT.
         controller: The MPC controller to time (``proposed`` or ``classical``).
@@ -143,12 +145,13 @@ def run_bench(
     """
     from vampc.controllers.mpc.controller import MPCController, make_solver
     from vampc.errors import ConfigError
-    from vampc.scenario.load import load_scenario
+    from vampc.scenario.load import Scenario, load_scenario
     from vampc.sim.loop import build_controller, controller_context, simulate
 
     if repeats < 1:
         raise ConfigError(f"--repeats must be >= 1, got {repeats}")
-    scenario = load_scenario(scenario_path)
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
     ctrl = build_controller(scenario, controller)
     if not isinstance(ctrl, MPCController):
         raise ConfigError(
@@ -232,13 +235,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     """
     from vampc.scenario.load import load_scenario
 
-    load_scenario(args.scenario).checked_duration(args.duration)  # before the folder
+    scenario = load_scenario(args.scenario)  # loaded once, checked before the folder is touched
+    scenario.checked_duration(args.duration)
     # Without --out the default folder is vampc's own: it is replaced whole.
     with RunFolder(
         args.out or Path("runs") / "bench", overwrite=args.overwrite or args.out is None
     ) as folder:
         result = run_bench(
-            args.scenario,
+            scenario,
             repeats=args.repeats,
             ipopt=not args.no_ipopt,
             controller=args.controller,
