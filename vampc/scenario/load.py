@@ -39,6 +39,7 @@ __all__ = [
     "log_bytes_per_row",
     "resolve_scenario",
     "scenario_from_config",
+    "scenario_from_mapping",
     "shipped_scenarios",
 ]
 
@@ -726,5 +727,19 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = getattr(e, "problem", None) or str(e).splitlines()[0]
         raise ConfigError(f"YAML does not parse{where}: {problem}", file=file) from e
-    config = parse_scenario_dict(data, file=file)
-    return scenario_from_config(config, file.resolve())
+    return scenario_from_mapping(data, file)
+
+
+def scenario_from_mapping(data: Any, file: Path) -> Scenario:
+    """Validate a scenario mapping (parsed YAML) and build it.
+
+    Args:
+        data: The mapping.
+        file: The file it came from (named in error messages); relative paths in it (the URDF)
+            resolve from its folder.
+
+    Raises:
+        ConfigError: For unknown keys, wrong types or inconsistent values, naming ``file`` and
+            the key.
+    """
+    return scenario_from_config(parse_scenario_dict(data, file=file), file.resolve())

@@ -74,14 +74,11 @@ def _params_text(run: Run) -> str:
 
 def _write_worst(out: Path, plan: SweepPlan, run: Run) -> str:
     """Write the run's scenario to ``OUT/worst/KEY.yaml``; returns the command that reruns it."""
-    from vampc.scenario.load import scenario_from_config
-    from vampc.scenario.schema import parse_scenario_dict
+    from vampc.scenario.load import scenario_from_mapping
 
     folder = out / "worst"
     folder.mkdir(exist_ok=True)
-    scenario = scenario_from_config(
-        parse_scenario_dict(run.mapping, file=plan.scenario_path), plan.scenario_path
-    )
+    scenario = scenario_from_mapping(run.mapping, plan.scenario_path)
     file = folder / f"{run.key}.yaml"
     atomic_write_text(file, scenario.to_yaml(controller=run.controller))
     return f"vampc run {file} -c {run.controller}"

@@ -117,8 +117,7 @@ def run_task(task: RunTask) -> dict[str, Any]:
         flattened metrics (of the rows done, for a failed run, where they can be computed).
     """
     from vampc.analysis.metrics import compute_metrics
-    from vampc.scenario.load import scenario_from_config
-    from vampc.scenario.schema import parse_scenario_dict
+    from vampc.scenario.load import scenario_from_mapping
     from vampc.sim.log import SimulationFailed
     from vampc.sim.loop import simulate
 
@@ -129,7 +128,7 @@ def run_task(task: RunTask) -> dict[str, Any]:
     status, reason, failed_at = "completed", None, None
     try:
         path = Path(task.scenario_path)
-        scenario = scenario_from_config(parse_scenario_dict(task.run.mapping, file=path), path)
+        scenario = scenario_from_mapping(task.run.mapping, path)
         log = simulate(scenario, task.run.controller)
     except SimulationFailed as e:
         log, status, failed_at = e.log, "failed", float(e.time_s or 0.0)

@@ -685,8 +685,7 @@ def validate_plan(plan: SweepPlan) -> None:
         ConfigError: For a bad value, naming the sweep file and the vary (or case) key that
             wrote it, the scenario key and the run.
     """
-    from vampc.scenario.load import scenario_from_config
-    from vampc.scenario.schema import parse_scenario_dict
+    from vampc.scenario.load import scenario_from_mapping
     from vampc.sim.loop import build_controller
 
     checked: set[str] = set()
@@ -698,8 +697,7 @@ def validate_plan(plan: SweepPlan) -> None:
             continue
         checked.add(check_key)
         try:
-            config = parse_scenario_dict(run.mapping, file=plan.scenario_path)
-            scenario = scenario_from_config(config, plan.scenario_path)
+            scenario = scenario_from_mapping(run.mapping, plan.scenario_path)
             build_controller(scenario)
         except ConfigError as e:
             raise _blame(plan, run, e) from e
