@@ -561,7 +561,46 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
     """
     file = path
     robot = _build_robot(config, file)
-    n = robot.n
+    q0, dq0 = _initial_state(config, robot.n, file)
+    accel = _per_joint(
+        config.robot.acceleration_limit_rad_s2, robot.n, "robot.acceleration_limit_rad_s2", file
+    )
+    _check_initial_state(robot, q0, dq0, file)
+    camera = _build_camera(config, file)
+    features, s0 = _build_features(config, camera, robot, q0, file)
+    _check_faults(config, features.n_points, file)
+    image_lower, image_upper = _image_bounds(config, features.n_points, s0, file)
+    environment = _build_environment(config, file)
+    path_reference, force_command = _build_references(config, robot, q0, file)
+    scenario = Scenario(
+        config=config,
+        path=path,
+        robot=robot,
+        camera=camera,
+        point_features=features,
+        environment=environment,
+        path_reference=path_reference,
+        force_command=force_command,
+        initial_q=q0,
+        initial_dq=dq0,
+        acceleration_limit_rad_s2=accel,
+        image_lower_px=image_lower,
+        image_upper_px=image_upper,
+    )
+    try:
+        scenario.desired_features(path_reference.start_s)
+    except VampcError as e:
+        raise ConfigError(
+            f"the desired path cannot be projected: {e}", file=file, key="trajectory"
+        ) from e
+    _check_desired_path(scenario, file)
+    return scenario
+
+
+def _initial_state(
+    config: ScenarioConfig, n: int, file: Path | None
+) -> tuple[FloatArray, FloatArray]:
+    """``initial_state``: q0 (rad) and dq0 (rad/s, zeros if not given), one value per joint."""
     q0 = np.asarray(config.initial_state.q_rad, dtype=float)
     if q0.shape != (n,):
         raise ConfigError(
@@ -577,12 +616,17 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
             file=file,
             key="initial_state.dq_rad_s",
         )
-    accel = _per_joint(
-        config.robot.acceleration_limit_rad_s2, n, "robot.acceleration_limit_rad_s2", file
-    )
-    _check_initial_state(robot, q0, dq0, file)
+    return q0, dq0
 
-    camera = _build_camera(config, file)
+
+def _build_features(
+    config: ScenarioConfig,
+    camera: PinholeCamera,
+    robot: RobotModel,
+    q0: FloatArray,
+    file: Path | None,
+) -> tuple[PointFeatures, FloatArray]:
+    """The feature points and their pixels at q0; the log's size is checked against its budget."""
     feature_frame = config.features.frame or robot.ee_frame
     try:
         features = PointFeatures(camera, robot, np.asarray(config.features.points_m), feature_frame)
@@ -591,7 +635,11 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
     except VampcError as e:
         raise ConfigError(str(e), file=file, key="features") from e
     _check_log_size(
-        config.simulation.duration_s, config.simulation.plant_rate_Hz, n, features.dim, file=file
+        config.simulation.duration_s,
+        config.simulation.plant_rate_Hz,
+        robot.n,
+        features.dim,
+        file=file,
     )
     try:
         s0 = features.features(q0)
@@ -601,13 +649,17 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
             file=file,
             key="features.points_m",
         ) from e
+    return features, s0
 
-    _check_faults(config, features.n_points, file)
+
+def _image_bounds(
+    config: ScenarioConfig, k: int, s0: FloatArray, file: Path | None
+) -> tuple[FloatArray, FloatArray]:
+    """The image bounds of the k points, px, shape (2k,) each; the start must lie inside them."""
     cc = config.camera
     width, height = cc.resolution_px
     lower = np.asarray(cc.image_lower_px or (0.0, 0.0), dtype=float)
     upper = np.asarray(cc.image_upper_px or (float(width), float(height)), dtype=float)
-    k = features.n_points
     image_lower = np.tile(lower, k)
     image_upper = np.tile(upper, k)
     outside = np.flatnonzero((s0 < image_lower) | (s0 > image_upper))
@@ -620,9 +672,13 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
             file=file,
             key="initial_state.q_rad",
         )
+    return image_lower, image_upper
 
+
+def _build_environment(config: ScenarioConfig, file: Path | None) -> Environment:
+    """The contact planes (Eq. 10)."""
     try:
-        environment = Environment(
+        return Environment(
             tuple(
                 # ContactPlane.__post_init__ converts the 3-tuples to read-only float arrays.
                 ContactPlane(
@@ -637,6 +693,12 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
     except VampcError as e:
         raise ConfigError(str(e), file=file, key="environment.planes") from e
 
+
+def _build_references(
+    config: ScenarioConfig, robot: RobotModel, q0: FloatArray, file: Path | None
+) -> tuple[DesiredPath, ForceCommand]:
+    """The desired path (Eq. 31; its orientation: ``trajectory.rpy_rad`` or the tool's at q0)
+    and the force command; ``metrics.approach_phase`` must name one of the path's phases."""
     tc = config.trajectory
     if tc.rpy_rad is not None:
         rotation = pin.rpy.rpyToMatrix(*tc.rpy_rad)
@@ -669,36 +731,13 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
         )
     except VampcError as e:
         raise ConfigError(str(e), file=file, key="force_command") from e
-
     if config.metrics.approach_phase not in {ph.name for ph in tc.phases}:
         raise ConfigError(
             f"no phase named '{config.metrics.approach_phase}' in trajectory.phases",
             file=file,
             key="metrics.approach_phase",
         )
-    scenario = Scenario(
-        config=config,
-        path=path,
-        robot=robot,
-        camera=camera,
-        point_features=features,
-        environment=environment,
-        path_reference=path_reference,
-        force_command=force_command,
-        initial_q=q0,
-        initial_dq=dq0,
-        acceleration_limit_rad_s2=accel,
-        image_lower_px=image_lower,
-        image_upper_px=image_upper,
-    )
-    try:
-        scenario.desired_features(path_reference.start_s)
-    except VampcError as e:
-        raise ConfigError(
-            f"the desired path cannot be projected: {e}", file=file, key="trajectory"
-        ) from e
-    _check_desired_path(scenario, file)
-    return scenario
+    return path_reference, force_command
 
 
 def load_scenario(path: str | Path | None = None) -> Scenario:
