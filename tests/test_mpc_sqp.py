@@ -86,6 +86,28 @@ def exact_nlp(solver: SQPSolver, stage: MPCStage):
     return cost, constraints
 
 
+def assert_within_qp_tolerance(solver: SQPSolver, stage: MPCStage, u: np.ndarray) -> None:
+    """Every row and the box hold at ``u`` to within the QP's tolerance, row by row.
+
+    ProxSuite solves the rows scaled to unit norm (``G_r / ||G_r||``) to ``eps_abs``, so a row
+    holds to ``eps_abs * ||G_r||`` in its own units and the box to ``eps_abs`` (rad/s^2); the
+    SQP's last (full) step adds a linearisation error of the order of its squared length.
+    """
+    eps = solver.settings.qp_eps_abs
+    pred = solver.predictor
+    pred.set_stage(stage)
+    lin = pred.linearise(np.asarray(u, dtype=float).reshape(-1).copy(), pred.allocate())
+    box_excess = np.maximum(lin.u_flat - solver._box_upper, solver._box_lower - lin.u_flat)
+    assert np.max(box_excess, initial=0.0) <= eps
+    for c in solver.constraints:
+        if c.n_rows == 0:
+            continue
+        rows = c.linearise(lin, stage)
+        bound = eps * np.maximum(np.linalg.norm(rows.jacobian, axis=1), 1.0) + 1e-9
+        excess = rows.violation() - bound
+        assert np.max(excess, initial=-1.0) <= 0.0, (c.family, float(np.max(rows.violation())))
+
+
 def test_solver_implements_the_protocol(two_link_ctx: ControllerContext) -> None:
     solver = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp")
     assert isinstance(solver, MPCSolver)
@@ -129,8 +151,7 @@ def test_sqp_converges_to_the_nlp_optimum(two_link_ctx: ControllerContext) -> No
     np.testing.assert_allclose(sol.u.reshape(-1), ref.x, atol=2e-3)
     ev = solver.evaluate(stage, sol.u)
     assert ev.cost == pytest.approx(sol.cost)
-    assert ev.max_hard_violation < 1e-8
-    assert max(ev.violations.values()) < 1e-6
+    assert_within_qp_tolerance(solver, stage, sol.u)
 
 
 def test_qp_is_allocated_once_and_warm_started(two_link_ctx: ControllerContext) -> None:
@@ -311,8 +332,7 @@ def test_ur5_six_joints(ur5: RobotModel) -> None:
     sol = solver.solve(stage)
     assert sol.u.shape == (5, 6) and sol.s_pred.shape == (7, 8) and sol.torque_pred.shape == (6, 6)
     assert sol.converged
-    ev = solver.evaluate(stage, sol.u)
-    assert ev.max_hard_violation < 1e-8
+    assert_within_qp_tolerance(solver, stage, sol.u)
     # Moves towards the target: the terminal error shrinks.
     e0 = np.linalg.norm(stage.features_px - stage.reference_features_px[-1])
     assert np.linalg.norm(sol.s_pred[-1] - stage.reference_features_px[-1]) < 0.5 * e0

@@ -374,6 +374,8 @@ class MPCSolution:
         solve_time_ms: Wall time of the whole solve (all linearisations and QPs), ms.
         force_substep_pred: Predicted normal force at the force sub-steps
             (:func:`force_substep_schedule`), N, shape (n_sub,).
+        qp_solve_time_ms: Wall time spent inside ProxSuite (``update`` + ``solve`` of every QP
+            of the call), ms: the bare QP share of ``solve_time_ms`` (0 for IPOPT).
     """
 
     u: FloatArray
@@ -390,6 +392,7 @@ class MPCSolution:
     cost: float
     solve_time_ms: float
     force_substep_pred: FloatArray = field(default_factory=lambda: np.zeros(0))
+    qp_solve_time_ms: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -245,7 +245,13 @@ class ProxQPSolver:
         self.n_variables = int(n_variables)
         self.n_in = int(n_in)
         self.warm_start = warm_start
-        self.qp = proxqp.dense.QP(self.n_variables, 0, self.n_in, True)
+        self.qp = proxqp.dense.QP(
+            self.n_variables,
+            0,
+            self.n_in,
+            True,
+            dense_backend=proxqp.dense.DenseBackend.PrimalDualLDLT,
+        )
         settings = self.qp.settings
         settings.eps_abs = float(eps_abs)
         settings.eps_rel = 0.0

@@ -179,6 +179,7 @@ class SQPSolver:
         self._tol_box[:] = 0.0
         merit, cost = self._merit(lin, stage, self._viol, self._box_viol)
         qp_iterations = 0
+        qp_time_ms = 0.0
         iterations = 0
         converged = False
         status = "max_iterations"
@@ -188,6 +189,7 @@ class SQPSolver:
             self._build_qp(lin, stage)
             res = self.qp.solve(initial_u=lin.u_flat)
             qp_iterations += res.iterations
+            qp_time_ms += res.solve_time_ms
             step = res.u - u
             step_norm = float(np.max(np.abs(step), initial=0.0))
             if s.mode == "rti" or step_norm < s.step_tolerance_rad_s2:
@@ -239,6 +241,7 @@ class SQPSolver:
             sqp_iterations=iterations,
             qp_iterations=qp_iterations,
             solve_time_ms=elapsed_ms,
+            qp_solve_time_ms=qp_time_ms,
         )
 
     def evaluate(self, stage: MPCStage, u: FloatArray) -> MPCEvaluation:
