@@ -421,6 +421,11 @@ def run_bench(
         "control_horizon_steps": ctrl.programme.control_horizon_steps,
         "horizon_overridden": bool(overrides),
         "engine": scenario.config.simulation.engine,
+        "qp_size": {  # the hard-stage QP of every step (the elastic one adds a slack per soft row)
+            "variables": breakdown_solver.n_u,
+            "rows": breakdown_solver.n_rows,
+            "soft_rows": breakdown_solver.qp.n_slacks,
+        },
         "mpc_calls": n_calls,
         "repeats": repeats,
         "method": (
