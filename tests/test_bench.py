@@ -170,6 +170,8 @@ def test_median_of_runs(bench_result: dict) -> None:
     assert merged["deadline_misses"] == 2 and type(merged["deadline_misses"]) is int
     assert merged["targets"]["deadline_misses"] == {"target": 0, "measured": 2, "met": False}
     assert merged["scenario"] == "two_link_paper" and merged["machine"] == runs[0]["machine"]
+    step = merged["mpc_step_ms"]["proxsuite"]["median"]
+    assert merged["overhead_ratio"] == pytest.approx(step / merged["bare_qp_ms"]["median"])
 
 
 def test_bench_refuses_a_controller_without_solver() -> None:

@@ -438,9 +438,9 @@ def run_bench(
         ),
         "mpc_step_ms": {"proxsuite": step},
         "bare_qp_ms": bare_stats,
-        "overhead_ratio": step["median"] / bare_stats["median"]
-        if bare_stats["median"] > 0
-        else float("inf"),
+        "overhead_ratio": (
+            step["median"] / bare_stats["median"] if bare_stats["median"] > 0 else float("inf")
+        ),
         "breakdown": _breakdown(breakdown_solver, recorder.calls, per_call, bare, repeats),
         "in_loop_mpc_step_ms": _stats(recorder.wall_times_ms),
         "deadline_ms": deadline_ms,
@@ -550,8 +550,9 @@ def median_of_runs(results: list[dict[str, Any]]) -> dict[str, Any]:
     """The median of every number over several :func:`run_bench` results of one scenario.
 
     Integers (counts, ``deadline_misses``) take the upper median, so they stay integers; strings,
-    booleans and lists (the machine) are the first run's. The targets are checked again on the
-    medians. One result is returned as it is.
+    booleans and lists (the machine) are the first run's; ``overhead_ratio`` and the IPOPT
+    speed-up are the ratios of the medians. The targets are checked again on the medians. One
+    result is returned as it is.
 
     Args:
         results: The results, at least one, of the same scenario and options.
@@ -560,6 +561,14 @@ def median_of_runs(results: list[dict[str, Any]]) -> dict[str, Any]:
         return results[0]
     merged = {k: _median_value([r[k] for r in results]) for k in results[0] if k != "targets"}
     merged["runs"] = len(results)
+    # The ratios of the medians, as in one run (not the medians of the ratios).
+    step = merged["mpc_step_ms"]["proxsuite"]["median"]
+    bare = merged["bare_qp_ms"]["median"]
+    merged["overhead_ratio"] = step / bare if bare > 0 else float("inf")
+    if "speedup_median_ipopt_over_proxsuite" in merged:
+        merged["speedup_median_ipopt_over_proxsuite"] = (
+            merged["mpc_step_ms"]["ipopt"]["median"] / step
+        )
     merged["method"] += f" Every number: the median of {len(results)} bench runs."
     merged["targets"] = check_targets(merged)
     return merged
