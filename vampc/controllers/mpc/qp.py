@@ -119,7 +119,16 @@ _MU_IN_INITIAL = 1e-2
 # its force bound: "primal_infeasible" with a feasible x and a 1e-3 margin). Infeasibility is
 # only reported when certain; the hard stage's iteration cap still hands over quickly.
 _EPS_PRIMAL_INFEASIBLE = 1e-9
-_RHO_INITIAL = 1e-6
+# ProxSuite's primal proximal weight (its outer loop is a proximal point method on x in its
+# Ruiz-equilibrated variables). Along a direction of curvature h of the equilibrated Hessian the
+# outer iteration contracts the error by rho / (rho + h) only, and where the features leave
+# joints nearly free (a Panda or a one/two-point UR5: scaled Hessian eigenvalues 1e-4 to 4e5,
+# the floor q_u / q_x = 1e-6) h falls below ProxSuite's default 1e-6: the hard stage then ran
+# into its iteration cap on feasible QPs (78 of 251 Panda steps, 197 of 251 on a two-point UR5)
+# and handed over to the elastic stage (0.2-1.5 s each). 1e-9: every hard stage solved, median
+# 9 / 3 ProxSuite iterations, and solutions closer to the exact QP optimum (docs/performance.md,
+# "Conditioning and long horizons"); unchanged on the two-link and four-point UR5 replays.
+_RHO_INITIAL = 1e-9
 
 _STATUS_NAMES = {
     proxqp.PROXQP_SOLVED: "solved",
