@@ -214,6 +214,40 @@ def test_soft_qp_relaxes_only_soft_rows() -> None:
         SoftQP(1, np.array([True]), slack_penalty=0.0)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_soft_qp_hard_stage_solves_ill_conditioned_feasible_qps(seed: int) -> None:
+    # A Panda's or one-point UR5's scaled Hessian: eigenvalues 1e-4 to 3e5 (features that leave
+    # joints nearly free). The QP is feasible and its soft rows are inactive, so the hard stage
+    # must solve it within its iteration cap (no elastic stage). With ProxSuite's default
+    # proximal weight rho = 1e-6 about half of these went to the elastic stage (cap reached).
+    rng = np.random.default_rng(seed)
+    n, r = 30, 40
+    basis, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    eig = np.logspace(-4, 5.5, n)
+    h = (basis * eig) @ basis.T
+    u_free = basis @ (5.0 * rng.standard_normal(n) / np.sqrt(1.0 + 1e-4 * eig))
+    soft = np.arange(r) >= 10
+    qp = SoftQP(n, soft, slack_penalty=500.0, eps_abs=1e-6)
+    qp.H[:], qp.g[:] = h, -h @ u_free
+    qp.G[:] = rng.standard_normal((r, n))
+    qp.upper[:] = qp.G @ u_free + 1.0
+    qp.upper[:3] = qp.G[:3] @ u_free - 0.5  # three hard rows cut off the free optimum
+    qp.box_lower[:], qp.box_upper[:] = -10.0, 10.0
+    res = qp.solve(initial_u=np.zeros(n))
+    assert not res.elastic and res.status == "solved"
+    # The optimum of the same QP solved to 1e-10 with no iteration cap.
+    exact = ProxQPSolver(n, r, eps_abs=1e-10, max_iterations=100_000)
+    norm = np.linalg.norm(qp.G, axis=1)
+    ref = exact.solve(
+        QPProblem(
+            H=h, g=qp.g.copy(), C=qp.G / norm[:, None], l=np.full(r, -1e20),
+            u=qp.upper / norm, l_box=qp.box_lower.copy(), u_box=qp.box_upper.copy(),
+        )
+    )  # fmt: skip
+    assert ref.solved
+    np.testing.assert_allclose(res.u, ref.x, atol=1e-2)
+
+
 def test_infeasible_image_bound_activates_the_image_slack(two_link: RobotModel) -> None:
     feats = paper_features(two_link)
     # v0 = 433 px at the start; an upper bound of 300 px cannot be met at step 1.
