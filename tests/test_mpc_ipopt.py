@@ -336,6 +336,27 @@ def _sqp(context: ControllerContext, programme: MPCProgramme) -> MPCSolver:
     return SQPSolver(context, programme, **SQP_TIGHT_OPTIONS)
 
 
+def _qp_tolerance_merit(solver: MPCSolver, stage: MPCStage, u: np.ndarray) -> float:
+    """rho * the part of each soft row's violation at ``u`` within the QP tolerance of that row.
+
+    ProxSuite solves the rows scaled to unit norm to ``qp_eps_abs``, so a row of the SQP's plan
+    may be violated by up to ``qp_eps_abs * ||G_r||`` in its own units.
+    """
+    assert isinstance(solver, SQPSolver)
+    eps = solver.settings.qp_eps_abs
+    pred = solver.predictor
+    pred.set_stage(stage)
+    lin = pred.linearise(np.asarray(u, dtype=float).reshape(-1).copy(), pred.allocate())
+    total = 0.0
+    for c in solver.constraints:
+        if c.n_rows == 0:
+            continue
+        rows = c.linearise(lin, stage)
+        tol = eps * np.linalg.norm(rows.jacobian, axis=1)
+        total += float(np.minimum(rows.violation(), tol)[rows.soft].sum())
+    return solver.programme.slack_penalty * total
+
+
 def _compare(sqp_solver: MPCSolver, ipopt_solver: IpoptSolver, stage: MPCStage) -> None:
     sqp_solver.reset()
     ipopt_solver.reset()
@@ -347,7 +368,10 @@ def _compare(sqp_solver: MPCSolver, ipopt_solver: IpoptSolver, stage: MPCStage) 
     # plans evaluated by the same exact nonlinear evaluation.
     sqp_eval = ipopt_solver.evaluate(stage, sqp_sol.u)
     ipopt_eval = ipopt_solver.evaluate(stage, ipopt_sol.u)
-    assert sqp_eval.merit == pytest.approx(ipopt_eval.merit, rel=COST_RTOL)
+    # The SQP's QPs hold each row to eps_abs * ||row|| (unit-norm rows in ProxSuite): that part
+    # of a row's violation is QP tolerance, which rho (1e6) would turn into merit.
+    allowance = _qp_tolerance_merit(sqp_solver, stage, sqp_sol.u)
+    assert sqp_eval.merit == pytest.approx(ipopt_eval.merit, rel=COST_RTOL, abs=allowance)
     assert sqp_sol.cost == pytest.approx(ipopt_sol.cost, rel=COST_RTOL)
     assert sqp_eval.cost == pytest.approx(sqp_sol.cost, rel=1e-9)
     # q_u > 0 makes these optima isolated: the plans agree too (rad/s^2).
