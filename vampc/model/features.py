@@ -222,6 +222,15 @@ class PointFeatures:
         """Pinocchio id of the camera's mount frame, or None (fixed camera)."""
         return self._mount_fid
 
+    @property
+    def uses_points_rotation(self) -> bool:
+        """True if :meth:`evaluate` reads the rotation of the points' frame.
+
+        False for one point at the frame's origin (only its position and linear Jacobian
+        matter) and for world points: a caller may then leave ``FrameStates.rotation`` unset.
+        """
+        return self._points_fid is not None and not self._single_origin_point
+
     # -- the batched model (Eq. 2, 5-8) --------------------------------------------------------
 
     def evaluate(

@@ -17,7 +17,10 @@ force sub-steps inside the intervals), terminal feature error (px,
 Eq. 26), joint positions (rad) and velocities (rad/s) (Eq. 22c). The ``classical`` controller
 stacks the same families without torque and force (:func:`build_constraints`).
 
-Every family preallocates its row buffers once and overwrites them on each :meth:`linearise`.
+Every family preallocates its row buffers once and overwrites them on each :meth:`linearise`;
+the constant parts (bounds, constant Jacobians) are written once, at construction.
+:meth:`MPCConstraint.bind` moves them into views of a solver's stacked rows (the SQP's QP rows),
+so that a linearisation writes each row once, where the QP reads it.
 """
 
 from __future__ import annotations
@@ -132,6 +135,36 @@ class MPCConstraint(ABC):
     def box(self) -> tuple[FloatArray, FloatArray] | None:
         """Bounds on U itself, ``(lower, upper)`` (N_c n,), or None if the family has none."""
         return None
+
+    def bind(
+        self, jacobian: FloatArray, value: FloatArray, lower: FloatArray, upper: FloatArray
+    ) -> None:
+        """Move the rows into the given buffers (views of a solver's stacked rows).
+
+        The current content (the constant parts: bounds, a constant Jacobian) is copied once;
+        :meth:`linearise` then writes straight into the stacked rows, with no copy per call. A
+        read-only Jacobian (constant) stays read-only.
+
+        Args:
+            jacobian: Buffer of shape (r, N_c n).
+            value: Buffer of shape (r,).
+            lower: Buffer of shape (r,).
+            upper: Buffer of shape (r,).
+
+        Raises:
+            ControllerError: If a buffer does not have the family's shape.
+        """
+        rows = self.rows
+        pairs = ((jacobian, rows.jacobian), (value, rows.value), (lower, rows.lower))
+        for new, old in (*pairs, (upper, rows.upper)):
+            if new.shape != old.shape:
+                raise ControllerError(
+                    f"{self.family} rows: buffer of shape {new.shape}, expected {old.shape}"
+                )
+            new[...] = old
+        if not rows.jacobian.flags.writeable:
+            jacobian.setflags(write=False)
+        self.rows = ConstraintRows(self.family, jacobian, value, lower, upper, rows.soft)
 
     @abstractmethod
     def linearise(self, lin: Linearisation, stage: MPCStage) -> ConstraintRows:

@@ -320,12 +320,16 @@ class Predictor:
         self._data = robot.model.createData()
         self._ee_fid = int(robot.ee_frame_id)
         self._aux_model, self._aux_data = self._contact_model(robot)
-        self._zero3 = np.zeros(3)
+        self._aux_gravity = pin.Motion.Zero()  # -f_i d, set per state in contact
         self._lower_i, self._lower_j = np.tril_indices(n, -1)
 
         # Stage data (set by set_stage).
         self._q0 = np.zeros(n)
         self._dq0 = np.zeros(n)
+        self._q0_view = self._q0.view()
+        self._dq0_view = self._dq0.view()
+        self._q0_view.setflags(write=False)
+        self._dq0_view.setflags(write=False)
         self._s0 = np.zeros(self.m)
         self._direction = np.zeros(3)
         self._plane: ContactPlane | None = None
@@ -358,6 +362,8 @@ class Predictor:
         self._m_pos = np.zeros((s, 3))
         self._m_jac = np.zeros((s, 6, n))
         self._world_points = fid is None
+        # The end effector's rotation is stored only when the features read it.
+        self._ee_rotation_needed = self._points_on_ee and features.uses_points_rotation
         # The kinematics of the points' frame (when not the end effector) and of the camera mount
         # at the predicted states, for the feature model: views of the buffers above.
         self._f_states = FrameStates(self._f_rot, self._f_pos, self._f_jac)
@@ -387,6 +393,16 @@ class Predictor:
         return self._plane is not None
 
     @property
+    def q0(self) -> FloatArray:
+        """Measured joint positions of the current stage, rad, shape (n,) (read-only view)."""
+        return self._q0_view
+
+    @property
+    def dq0(self) -> FloatArray:
+        """Measured joint velocities of the current stage, rad/s, shape (n,) (read-only view)."""
+        return self._dq0_view
+
+    @property
     def initial_penetration_m(self) -> float:
         """phi0 of the last linearisation, m (-inf without a force model)."""
         return self._phi0
@@ -405,18 +421,19 @@ class Predictor:
         Args:
             stage: The MPC call's data.
         """
-        q0 = np.asarray(stage.q0, dtype=np.float64)
-        dq0 = np.asarray(stage.dq0, dtype=np.float64)
-        s0 = np.asarray(stage.features_px, dtype=np.float64)
-        f0 = np.asarray(stage.force_world_N, dtype=np.float64)
+        self._q0[:] = stage.q0
+        self._dq0[:] = stage.dq0
+        self._s0[:] = stage.features_px
         d = np.asarray(stage.force_direction_world, dtype=np.float64)
-        self._q0[:] = q0
-        self._dq0[:] = dq0
-        self._s0[:] = s0
         norm = float(np.sqrt(d @ d))
-        self._plane = find_contact_plane(self.environment, d / norm) if norm > 1e-12 else None
+        if norm > 1e-12:
+            direction = d / norm
+            self._plane = find_contact_plane(self.environment, direction)
+        else:
+            self._plane = None
         if self._plane is not None:
-            self._direction[:] = d / norm
+            self._direction[:] = direction
+            f0 = np.asarray(stage.force_world_N, dtype=np.float64)
             self._measured_normal_force_N = float(f0 @ self._direction)
         else:
             self._direction[:] = 0.0
@@ -487,6 +504,7 @@ class Predictor:
         dtau_dq, dtau_dv, mass, tau = self._dtau_dq, self._dtau_dv, self._mass, out.tau
         ee_jac, ee_rot, ee_pos = self._ee_jac, self._ee_rot, out.ee_position_world
         extra = self._f_fid is not None or self._m_fid is not None
+        rotation = self._ee_rotation_needed
         for i in range(n_p + 1):
             if i < n_p:
                 d_q, d_v, d_a = rnea_derivatives(model, data, q[i], dq[i], u_steps[i])
@@ -499,7 +517,8 @@ class Predictor:
             ee_jac[i] = frame_jacobian(model, data, fid, _LWA)
             placement = frame_placement(model, data, fid)
             ee_pos[i] = placement.translation
-            ee_rot[i] = placement.rotation
+            if rotation:
+                ee_rot[i] = placement.rotation
             if extra:
                 self._store_extra_frames(i)
         # The RNEA derivatives fill the upper triangle of M only: mirror it.
@@ -543,20 +562,25 @@ class Predictor:
         out.force_N *= k
         if self.n_substeps:
             self._linearise_substeps(u_flat, out)
-        for i in range(self.horizon_steps):
-            f_i = float(out.force_N[i])
-            if f_i <= 0.0:
-                continue
-            # Eq. 24: + J^T f_i with f_i = F_i d.
-            tau[i] += f_i * self._jp_d[i]
-            if i == 0:
-                continue  # q_0 is fixed: its derivatives do not enter dtau/dU
-            # d(J^T f)/dq at fixed f (auxiliary model) + J^T (df/dq), df/dq = K d d^T J.
-            self._aux_model.gravity = pin.Motion(-f_i * d, self._zero3)
-            dtau_dq[i] += pin.computeGeneralizedGravityDerivatives(
-                self._aux_model, self._aux_data, q[i]
-            )
-            dtau_dq[i] += k * np.outer(self._jp_d[i], self._jp_d[i])
+        n_p = self.horizon_steps
+        force = out.force_N[:n_p]
+        contact = np.flatnonzero(force > 0.0)
+        if contact.size == 0:
+            return
+        jp_d = self._jp_d
+        # Eq. 24: + J^T f_i with f_i = F_i d (0 out of contact).
+        tau += force[:, None] * jp_d[:n_p]
+        contact = contact[contact > 0]  # q_0 is fixed: its derivatives do not enter dtau/dU
+        # d(J^T f)/dq at fixed f (auxiliary model, one pass per state in contact) ...
+        aux_model, aux_data, gravity = self._aux_model, self._aux_data, self._aux_gravity
+        gravity_derivatives = pin.computeGeneralizedGravityDerivatives
+        for i in contact.tolist():
+            gravity.linear = -float(force[i]) * d
+            aux_model.gravity = gravity
+            dtau_dq[i] += gravity_derivatives(aux_model, aux_data, q[i])
+        # ... + J^T (df/dq), df/dq = K d d^T J, for all of them at once.
+        jp_c = jp_d[contact]
+        dtau_dq[contact] += k * (jp_c[:, :, None] * jp_c[:, None, :])
 
     def _torque_jacobian(self, out: Linearisation) -> None:
         """``dtau_i/dU = dtau/dq S_q,i + dtau/ddq S_dq,i + M(q_i) E_i`` (Eq. 24 differentiated)."""

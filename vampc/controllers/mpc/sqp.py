@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vampc.controllers.mpc.constraints import MPCConstraint, build_constraints, row_violation
-from vampc.controllers.mpc.prediction import Linearisation, Predictor
+from vampc.controllers.mpc.prediction import Linearisation, Predictor, predict_states
 from vampc.controllers.mpc.problem import (
     MPCEvaluation,
     MPCProgramme,
@@ -138,12 +138,19 @@ class SQPSolver:
         self._row_values = np.zeros(self.n_rows)
         self._row_lower = np.zeros(self.n_rows)
         self._row_upper = np.zeros(self.n_rows)
+        # Each family writes its rows straight into the QP's rows G and the stacked values and
+        # bounds (constant parts copied once, here): no copy per linearisation (_rows).
+        for c, sl in zip(self.constraints, self._slices, strict=True):
+            c.bind(self.qp.G[sl], self._row_values[sl], self._row_lower[sl], self._row_upper[sl])
+        self._row_families = [c for c in self.constraints if c.n_rows]
         self._soft = soft
         self._soft_rows_by_family = [
             (c.family, np.flatnonzero(c.rows.soft) + sl.start)
             for c, sl in zip(self.constraints, self._slices, strict=True)
             if np.any(c.rows.soft)
         ]
+        # active_slacks when the QP needed no slack (its hard stage solved it).
+        self._no_slacks = {family: 0.0 for family, _ in self._soft_rows_by_family}
         self._hess_reg = 2.0 * programme.q_u * self._scale * np.eye(self.n_u)
         # Exact violations of the current guess and of the trial (swapped on acceptance), and the
         # line search's tolerances (see _merit_value).
@@ -170,6 +177,8 @@ class SQPSolver:
     def solve(self, stage: MPCStage, initial_guess: FloatArray | None = None) -> MPCSolution:
         """Solve the programme for one MPC call (see :class:`MPCSolver`; stage not checked)."""
         start = time.perf_counter()
+        if self.mode == "rti":
+            return self._solve_rti(stage, initial_guess, start)
         p = self.predictor
         p.set_stage(stage)
         u = self._initial_plan(initial_guess)
@@ -192,13 +201,13 @@ class SQPSolver:
             qp_time_ms += res.solve_time_ms
             step = res.u - u
             step_norm = float(np.max(np.abs(step), initial=0.0))
-            if s.mode == "rti" or step_norm < s.step_tolerance_rad_s2:
-                # RTI, or converged: take the full step and report the prediction linearised at
-                # the last guess (exact in q, dq; O(step^2) in s, F, tau): no extra evaluation.
+            if step_norm < s.step_tolerance_rad_s2:
+                # Converged: take the full step and report the prediction linearised at the last
+                # guess (exact in q, dq; O(step^2) in s, F, tau): no extra evaluation.
                 self.step_norms.append(step_norm)
                 final_qp = (res, step)
                 converged = True
-                status = "rti" if s.mode == "rti" else "converged"
+                status = "converged"
                 break
             model = self._model_cost(lin, stage, res.u) + self.programme.slack_penalty * float(
                 res.row_slack.sum()
@@ -283,6 +292,42 @@ class SQPSolver:
 
     # ------------------------------------------------------------------ internals
 
+    def _solve_rti(
+        self, stage: MPCStage, initial_guess: FloatArray | None, start: float
+    ) -> MPCSolution:
+        """The real-time iteration: one linearisation, one QP, the full step (mode ``rti``).
+
+        Only what the step uses: the linearisation at the guess, the rows (:meth:`_rows`), the
+        QP (:meth:`_build_qp`), its solution and the linearised prediction at its plan
+        (:meth:`_linearised_solution`); no exact cost, violations or merit (the SQP's line
+        search needs them, one QP with a full step does not). The same numbers as the first
+        iteration of :meth:`solve` in mode ``sqp`` with a full step.
+
+        Args:
+            stage: The data of this call (not checked).
+            initial_guess: The warm start, shape (N_c, n), or None.
+            start: ``time.perf_counter()`` at the call, s.
+        """
+        p = self.predictor
+        p.set_stage(stage)
+        u = self._initial_plan(initial_guess)
+        lin = p.linearise(u, self._lin)
+        self._rows(lin, stage)
+        self._build_qp(lin, stage)
+        res = self.qp.solve(initial_u=lin.u_flat)
+        step = res.u - u
+        self.step_norms = [float(np.max(np.abs(step), initial=0.0))]
+        return self._linearised_solution(
+            lin,
+            stage,
+            res,
+            step,
+            status="rti",
+            qp_iterations=res.iterations,
+            qp_solve_time_ms=res.solve_time_ms,
+            start=start,
+        )
+
     def _initial_plan(self, initial_guess: FloatArray | None) -> FloatArray:
         if initial_guess is None:
             u = np.zeros(self.n_u)
@@ -294,10 +339,11 @@ class SQPSolver:
                     f"{self.n}), got {guess.shape}"
                 )
             u = guess.reshape(-1).copy()
-            if not np.all(np.isfinite(u)):
+            if not np.isfinite(u).all():
                 u[:] = 0.0
-        # The box is hard and linear: start inside it.
-        np.clip(u, self._box_lower, self._box_upper, out=u)
+        # The box is hard and linear: start inside it (np.clip, without its overhead).
+        np.maximum(u, self._box_lower, out=u)
+        np.minimum(u, self._box_upper, out=u)
         return u
 
     def _cost(self, lin: Linearisation, stage: MPCStage) -> float:
@@ -314,6 +360,15 @@ class SQPSolver:
         e = e + lin.ds_du[1:].reshape(e.shape[0], -1) @ du
         return float(self.programme.q_x * e @ e + self.programme.q_u * u @ u)
 
+    def _rows(self, lin: Linearisation, stage: MPCStage) -> None:
+        """The linearised rows of every family at the guess of ``lin``, into the buffers.
+
+        Each family writes into its views (:meth:`MPCConstraint.bind`): the Jacobians into the
+        QP's rows ``qp.G``, the values and bounds into the stacked row buffers.
+        """
+        for c in self._row_families:
+            c.linearise(lin, stage)
+
     def _merit(
         self,
         lin: Linearisation,
@@ -328,17 +383,9 @@ class SQPSolver:
         """
         cost = self._cost(lin, stage)
         box_viol[:] = row_violation(lin.u_flat, self._box_lower, self._box_upper)
-        values, lower, upper = self._row_values, self._row_lower, self._row_upper
-        for c, sl in zip(self.constraints, self._slices, strict=True):
-            if c.n_rows == 0:
-                continue
-            rows = c.linearise(lin, stage)
-            values[sl] = rows.value
-            lower[sl] = rows.lower
-            upper[sl] = rows.upper
-            self.qp.G[sl] = rows.jacobian
+        self._rows(lin, stage)
         if self.n_rows:
-            viol[:] = row_violation(values, lower, upper)
+            viol[:] = row_violation(self._row_values, self._row_lower, self._row_upper)
         return self._merit_value(cost, viol, box_viol), cost
 
     def _merit_value(self, cost: float, viol: FloatArray, box_viol: FloatArray) -> float:
@@ -365,7 +412,7 @@ class SQPSolver:
             np.maximum(resid - res.row_slack, 0.0, out=self._tol_rows)
 
     def _build_qp(self, lin: Linearisation, stage: MPCStage) -> None:
-        """QP in U at the guess of ``lin`` (rows already in the buffers, see :meth:`_merit`)."""
+        """QP in U at the guess of ``lin`` (rows already in the buffers, see :meth:`_rows`)."""
         qp = self.qp
         n_rows = self.n_rows
         a = lin.ds_du[1:].reshape(-1, self.n_u)
@@ -384,6 +431,12 @@ class SQPSolver:
     def _family_max(self, per_row: FloatArray) -> dict[str, float]:
         """Largest value of ``per_row`` over each family's soft rows."""
         return {family: float(per_row[idx].max()) for family, idx in self._soft_rows_by_family}
+
+    def _active_slacks(self, res: Any) -> dict[str, float]:
+        """Largest slack of each family in the QP solution ``res`` (0 for a hard-stage one)."""
+        if not res.row_slack.any():
+            return dict(self._no_slacks)
+        return self._family_max(res.row_slack)
 
     def _solution(self, lin: Linearisation, stage: MPCStage, cost: float) -> MPCSolution:
         viol = row_violation(self._row_values, self._row_lower, self._row_upper)
@@ -405,35 +458,62 @@ class SQPSolver:
         )
 
     def _linearised_solution(
-        self, lin: Linearisation, stage: MPCStage, res: Any, step: FloatArray
+        self,
+        lin: Linearisation,
+        stage: MPCStage,
+        res: Any,
+        step: FloatArray,
+        *,
+        status: str = "rti",
+        sqp_iterations: int = 1,
+        qp_iterations: int = 0,
+        qp_solve_time_ms: float = 0.0,
+        start: float | None = None,
     ) -> MPCSolution:
-        """Solution at the QP's plan with the prediction linearised at the guess of ``lin``."""
-        mats = self.predictor.matrices
+        """Solution at the QP's plan with the prediction linearised at the guess of ``lin``.
+
+        ``q`` and ``dq`` are exact (Eq. 23 is linear in U, :func:`predict_states`); ``s``, ``F``
+        and ``tau`` are first order in ``step``. Every array is new (nothing aliases a buffer);
+        ``solve_time_ms`` is measured from ``start`` (0 without it).
+        """
+        p = self.predictor
+        n_c = self.programme.control_horizon_steps
         u = res.u
-        q = mats.q_from_u @ u + lin.q - mats.q_from_u @ lin.u_flat
-        dq = mats.dq_from_u @ u + lin.dq - mats.dq_from_u @ lin.u_flat
-        s_pred = lin.s + lin.ds_du @ step
-        tau = lin.tau + lin.dtau_du @ step
+        q, dq = predict_states(p.q0, p.dq0, u, p.matrices)  # Eq. 23
+        s_pred = lin.ds_du @ step
+        s_pred += lin.s
+        tau = lin.dtau_du @ step
+        tau += lin.tau
         k = self.programme.k_fm_N_per_m
         if lin.has_force_model:
-            force = k * np.maximum(lin.phi + lin.dphi_du @ step, 0.0)
-            force_sub = k * np.maximum(lin.substep_phi + lin.substep_dphi_du @ step, 0.0)
+            force = lin.dphi_du @ step
+            force += lin.phi
+            np.maximum(force, 0.0, out=force)
+            force *= k
+            force_sub = lin.substep_dphi_du @ step
+            force_sub += lin.substep_phi
+            np.maximum(force_sub, 0.0, out=force_sub)
+            force_sub *= k
         else:
             force = np.zeros_like(lin.force_N)
             force_sub = np.zeros_like(lin.substep_force_N)
+        cost = self._model_cost(lin, stage, u)
+        active = self._active_slacks(res)
+        elapsed_ms = 0.0 if start is None else 1e3 * (time.perf_counter() - start)
         return MPCSolution(
-            u=u.reshape(self.programme.control_horizon_steps, self.n).copy(),
+            u=u.reshape(n_c, self.n),
             q_pred=q,
             dq_pred=dq,
             s_pred=s_pred,
             force_pred=force,
             torque_pred=tau,
             force_substep_pred=force_sub,
-            status="rti",
+            status=status,
             converged=True,
-            sqp_iterations=1,
-            qp_iterations=0,
-            active_slacks=self._family_max(res.row_slack),
-            cost=self._model_cost(lin, stage, u),
-            solve_time_ms=0.0,
+            sqp_iterations=sqp_iterations,
+            qp_iterations=qp_iterations,
+            active_slacks=active,
+            cost=cost,
+            solve_time_ms=elapsed_ms,
+            qp_solve_time_ms=qp_solve_time_ms,
         )
