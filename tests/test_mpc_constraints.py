@@ -209,3 +209,45 @@ def test_stacks_proposed_and_classical(setup) -> None:
     bad = paper_context(ctx.robot, torque_limit_Nm=np.full(3, 20.0))
     with pytest.raises(ControllerError, match="torque_limit_Nm must have shape"):
         build_constraints(bad, prog, pred.matrices)
+
+
+def test_bind_moves_the_rows_into_stacked_buffers(setup) -> None:
+    ctx, prog, pred, stage = setup
+    stack = [c for c in build_constraints(ctx, prog, pred.matrices) if c.n_rows]
+    reference = [c for c in build_constraints(ctx, prog, pred.matrices) if c.n_rows]
+    n_rows = sum(c.n_rows for c in stack)
+    jac, value = np.full((n_rows, pred.n_u), np.nan), np.full(n_rows, np.nan)
+    lower, upper = np.full(n_rows, np.nan), np.full(n_rows, np.nan)
+    start = 0
+    for c in stack:
+        sl = slice(start, start + c.n_rows)
+        c.bind(jac[sl], value[sl], lower[sl], upper[sl])
+        start = sl.stop
+    # The constant parts are copied in at once (bounds, the joint limits' Jacobians) ...
+    start = 0
+    for c, ref in zip(stack, reference, strict=True):
+        sl = slice(start, start + c.n_rows)
+        np.testing.assert_array_equal(lower[sl], ref.rows.lower)
+        np.testing.assert_array_equal(upper[sl], ref.rows.upper)
+        if isinstance(c, JointLimits):
+            np.testing.assert_array_equal(jac[sl], ref.rows.jacobian)
+            assert not c.rows.jacobian.flags.writeable  # a constant Jacobian stays read-only
+        start = sl.stop
+    # ... and each linearisation writes its rows there, equal to an unbound family's.
+    lin = lin_at(pred, np.tile([1.0, -2.0], 5))
+    start = 0
+    for c, ref in zip(stack, reference, strict=True):
+        sl = slice(start, start + c.n_rows)
+        rows = c.linearise(lin, stage)
+        assert np.shares_memory(rows.value, value) and np.shares_memory(rows.jacobian, jac)
+        expected = ref.linearise(lin, stage)
+        for got, want in (
+            (jac[sl], expected.jacobian),
+            (value[sl], expected.value),
+            (lower[sl], expected.lower),
+            (upper[sl], expected.upper),
+        ):
+            np.testing.assert_array_equal(got, want)
+        start = sl.stop
+    with pytest.raises(ControllerError, match="buffer of shape"):
+        stack[0].bind(jac[:1], value[:1], lower[:1], upper[:1])

@@ -264,6 +264,30 @@ def test_rti_runs_exactly_one_qp(two_link_ctx: ControllerContext) -> None:
     np.testing.assert_allclose(u, ref.u, atol=1e-4)
 
 
+def test_rti_is_the_first_full_sqp_step(two_link_ctx: ControllerContext) -> None:
+    """The lean RTI path gives the plan of one full SQP step from the same guess (in contact)."""
+    rti = SQPSolver(two_link_ctx, PROGRAMME, mode="rti")
+    one_step = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp", max_iterations=1, line_search=False)
+    stage = replace(
+        make_stage(two_link_ctx, Q_P1, dq0=np.array([0.1, -0.05])),
+        force_world_N=8.0 * DIRECTION,  # in contact: the force and J^T f terms are active
+    )
+    guess = np.tile([0.5, -0.5], (PROGRAMME.control_horizon_steps, 1))
+    a = rti.solve(stage, guess)
+    b = one_step.solve(stage, guess)
+    assert a.status == "rti" and b.sqp_iterations == 1
+    assert a.qp_solve_time_ms > 0.0 and a.solve_time_ms >= a.qp_solve_time_ms
+    np.testing.assert_allclose(a.u, b.u, rtol=0.0, atol=1e-12)
+    # q and dq are exact (Eq. 23); the rest is the linearised prediction, O(step^2) from b's.
+    np.testing.assert_allclose(a.q_pred, b.q_pred, rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(a.dq_pred, b.dq_pred, rtol=0.0, atol=1e-12)
+    assert a.active_slacks.keys() == b.active_slacks.keys()
+    # The reported cost is the Gauss-Newton model of Eq. 21 at the plan: J of the prediction.
+    e = a.s_pred[1:] - stage.reference_features_px
+    model = PROGRAMME.q_x * np.sum(e * e) + PROGRAMME.q_u * np.sum(a.u * a.u)
+    assert a.cost == pytest.approx(model, rel=1e-9)
+
+
 def test_shift_plan() -> None:
     u = np.arange(10.0).reshape(5, 2)
     np.testing.assert_allclose(shift_plan(u, 0.0, 0.1), u)

@@ -260,6 +260,8 @@ class MPCController(Controller):
         self._plant_dt_s = 1.0 / context.plant_rate_Hz
         self._dt_steps = p.prediction_dt_s * np.arange(1, p.horizon_steps + 1)
         self._substep_times_s = force_substep_schedule(self.programme).time_s
+        # The force bounds' offsets from the call: the grid points, then the sub-steps.
+        self._force_offsets_s = np.concatenate([self._dt_steps, self._substep_times_s])
         self._zero_offset = np.zeros(context.features.dim)
         self.reset()
 
@@ -331,13 +333,15 @@ class MPCController(Controller):
         if self._q_frame is not None and self._frame_time_s < t - _DUE_EPS_S:
             # The frame is older than the joint state: move it to q0 with the feature model.
             s0 = s0 + ctx.features.features(q0) - ctx.features.features(self._q_frame)
-        times = t + self._dt_steps
-        reference = np.array([ctx.desired_features_at(float(ti)) for ti in times]) + offset
-        command = ctx.force_command.magnitude_N
-        force_upper = np.array([command(float(ti)) for ti in times]) + p.force_tolerance_N
-        force_upper_sub = (
-            np.array([command(t + float(tk)) for tk in self._substep_times_s]) + p.force_tolerance_N
-        )
+        # s_r,i = s_d(t + i dt) + e_s and F*(t + tau) + delta_f at the grid points and the
+        # sub-steps: the reference API takes one time, so one call per time, into one array.
+        times = (t + self._force_offsets_s).tolist()
+        n_p = p.horizon_steps
+        reference = np.array([ctx.desired_features_at(ti) for ti in times[:n_p]])
+        reference += offset
+        bounds = np.fromiter(map(ctx.force_command.magnitude_N, times), np.float64, len(times))
+        bounds += p.force_tolerance_N
+        force_upper, force_upper_sub = bounds[:n_p], bounds[n_p:]
         stage = MPCStage(
             t_s=t,
             q0=q0,

@@ -322,6 +322,9 @@ class Predictor:
         self._aux_model, self._aux_data = self._contact_model(robot)
         self._aux_gravity = pin.Motion.Zero()  # -f_i d, set per state in contact
         self._lower_i, self._lower_j = np.tril_indices(n, -1)
+        # u_i = u_{min(i, N_c - 1)}: the block of U that step i applies (E_i).
+        self._steps = np.arange(n_p)
+        self._input_block = np.minimum(self._steps, n_c - 1)
 
         # Stage data (set by set_stage).
         self._q0 = np.zeros(n)
@@ -466,22 +469,7 @@ class Predictor:
         np.matmul(mats.input_selection, u_flat, out=out.u_steps)
         predict_states(self._q0, self._dq0, u_flat, mats, q_out=out.q, dq_out=out.dq)  # Eq. 23
         self._dynamics_and_frames(out)
-        ee_jac, ee_rot, ee_pos = self._ee_jac, self._ee_rot, out.ee_position_world
-
-        # Features: s_i = s0 + sigma(q_i) - sigma(q0) (docs/mpc.md), ds_i/dU = J_s(q_i) S_q,i.
-        if self._world_points:
-            points_frame = None
-        elif self._points_on_ee:
-            points_frame = FrameStates(ee_rot, ee_pos, ee_jac)
-        else:
-            points_frame = self._f_states
-        values = self.features.evaluate(points_frame, self._m_states)  # Eq. 2, 5-6
-        sigma, js = values.pixels_px, values.jacobian_px_per_rad
-        assert js is not None
-        out.s[0] = self._s0
-        np.add(sigma[1:], self._s0 - sigma[0], out=out.s[1:])
-        np.matmul(js, mats.q_from_u, out=out.ds_du)  # row 0: S_q,0 = 0
-
+        self._features(out)
         self._force(u_flat, out)
         self._torque_jacobian(out)
         return out
@@ -524,6 +512,25 @@ class Predictor:
         # The RNEA derivatives fill the upper triangle of M only: mirror it.
         li, lj = self._lower_i, self._lower_j
         mass[:, li, lj] = mass[:, lj, li]
+
+    def _features(self, out: Linearisation) -> None:
+        """Features ``s_i = s0 + sigma(q_i) - sigma(q0)`` and ``ds_i/dU = J_s(q_i) S_q,i``.
+
+        docs/mpc.md; the feature model (Eq. 2, 5-6) batched over the predicted states, from the
+        frames of :meth:`_dynamics_and_frames`.
+        """
+        if self._world_points:
+            points_frame = None
+        elif self._points_on_ee:
+            points_frame = FrameStates(self._ee_rot, out.ee_position_world, self._ee_jac)
+        else:
+            points_frame = self._f_states
+        values = self.features.evaluate(points_frame, self._m_states)  # Eq. 2, 5-6
+        sigma, js = values.pixels_px, values.jacobian_px_per_rad
+        assert js is not None
+        out.s[0] = self._s0
+        np.add(sigma[1:], self._s0 - sigma[0], out=out.s[1:])
+        np.matmul(js, self.matrices.q_from_u, out=out.ds_du)  # row 0: S_q,0 = 0
 
     def _force(self, u_flat: FloatArray, out: Linearisation) -> None:
         """Force along d (Eq. 10 with K_M = K_D = 0) at the grid and the sub-steps, and J^T f.
@@ -588,7 +595,9 @@ class Predictor:
         n_p = self.horizon_steps
         np.matmul(self._dtau_dq, mats.q_from_u[:n_p], out=out.dtau_du)
         out.dtau_du += self._dtau_dv @ mats.dq_from_u[:n_p]
-        out.dtau_du += self._mass @ mats.input_selection
+        # M(q_i) E_i is M(q_i) in the columns of u_i: added there (the same sums, no product).
+        blocks = out.dtau_du.reshape(n_p, self.n, self.control_horizon_steps, self.n)
+        blocks[self._steps, :, self._input_block, :] += self._mass
 
     def _substep_states(self, u_flat: FloatArray, out: Linearisation) -> FloatArray:
         """q(tau_k) = q0 + tau_k dq0 + S_q(tau_k) U into ``out.substep_q`` (returned)."""
