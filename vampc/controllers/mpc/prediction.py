@@ -322,9 +322,6 @@ class Predictor:
         self._aux_model, self._aux_data = self._contact_model(robot)
         self._aux_gravity = pin.Motion.Zero()  # -f_i d, set per state in contact
         self._lower_i, self._lower_j = np.tril_indices(n, -1)
-        # u_i = u_{min(i, N_c - 1)}: the block of U that step i applies (E_i).
-        self._steps = np.arange(n_p)
-        self._input_block = np.minimum(self._steps, n_c - 1)
 
         # Stage data (set by set_stage).
         self._q0 = np.zeros(n)
@@ -595,9 +592,7 @@ class Predictor:
         n_p = self.horizon_steps
         np.matmul(self._dtau_dq, mats.q_from_u[:n_p], out=out.dtau_du)
         out.dtau_du += self._dtau_dv @ mats.dq_from_u[:n_p]
-        # M(q_i) E_i is M(q_i) in the columns of u_i: added there (the same sums, no product).
-        blocks = out.dtau_du.reshape(n_p, self.n, self.control_horizon_steps, self.n)
-        blocks[self._steps, :, self._input_block, :] += self._mass
+        out.dtau_du += self._mass @ mats.input_selection
 
     def _substep_states(self, u_flat: FloatArray, out: Linearisation) -> FloatArray:
         """q(tau_k) = q0 + tau_k dq0 + S_q(tau_k) U into ``out.substep_q`` (returned)."""
