@@ -581,12 +581,18 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
+# Cyclic index shifts of a 3-vector: (1, 2, 0) and (2, 0, 1) (_cross_columns).
+_NEXT = np.array([1, 2, 0])
+_AFTER_NEXT = np.array([2, 0, 1])
+
+
 def _cross_columns(a: FloatArray, b: FloatArray) -> FloatArray:
     """``a x b_j`` for each column j: a (..., 3), b (..., 3, n) -> (..., 3, n) (broadcasting).
 
     The batched form of ``pin.skew(a) @ b`` for many vectors ``a`` at once (``pin.skew`` takes
-    one 3-vector).
+    one 3-vector). Row i is ``a_{i+1} b_{i+2} - a_{i+2} b_{i+1}`` (indices mod 3), the same
+    products as the component formula, in two broadcast products (fewer NumPy calls).
     """
-    a0, a1, a2 = a[..., 0, None], a[..., 1, None], a[..., 2, None]
-    b0, b1, b2 = b[..., 0, :], b[..., 1, :], b[..., 2, :]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-2)
+    p = a[..., _NEXT, None] * b[..., _AFTER_NEXT, :]
+    p -= a[..., _AFTER_NEXT, None] * b[..., _NEXT, :]
+    return p
