@@ -23,7 +23,8 @@ The SQP (:class:`SQPSolver`, ``solver: proxsuite``):
   an error of the order of the squared step).
 - Real-time iteration (``mode="rti"``, the default of
   :class:`~vampc.controllers.mpc.problem.SQPSettings`): exactly one QP per call, full step, the
-  linearised prediction as above.
+  linearised prediction as above; its lean path :meth:`SQPSolver._solve_rti` computes no exact
+  cost, violations or merit (nothing in the step uses them).
 
 A fixed point of the SQP is a KKT point of the programme whatever the (positive definite) Hessian
 approximation, so the SQP converges to the same optimum as the IPOPT reference (checked in
