@@ -72,8 +72,13 @@ def test_bench_cli_writes_bench_json(tmp_path: Path) -> None:
 def test_a_bench_whose_reference_run_fails_writes_nothing_and_exits_1(
     write_scenario, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """5 N m motors, below the gravity load: the elastic QP becomes infeasible."""
-    path = write_scenario({"robot.torque_limit_Nm": 5.0}, name="weak_motors.yaml")
+    """5 N m motors, below the gravity load: the elastic QP becomes infeasible.
+
+    Without a deadline: ProxSuite needs more than 5 ms to certify the infeasibility, and a solve
+    cut short by its deadline returns the warm start (a ``deadline`` event) instead of failing.
+    """
+    overrides = {"robot.torque_limit_Nm": 5.0, "controller.params.proposed.sqp.deadline_ms": None}
+    path = write_scenario(overrides, name="weak_motors.yaml")
     out = tmp_path / "out"
     args = ["bench", str(path), "--duration", "0.6", "--repeats", "1", "--no-ipopt", "-q"]
     assert main([*args, "--out", str(out)]) == 1

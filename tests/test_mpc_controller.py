@@ -242,7 +242,7 @@ def test_unknown_param_is_refused(context: ControllerContext) -> None:
 def test_step_solves_at_the_mpc_rate_and_runs_the_torque_generator(
     context: ControllerContext,
 ) -> None:
-    ctrl = ProposedMPC(context, MPCControllerParams(sqp=SQPSettings(mode="sqp")))
+    ctrl = ProposedMPC(context, MPCControllerParams(sqp=SQPSettings(mode="sqp", deadline_ms=None)))
     gen = TorqueGenerator(context.robot, context.torque_limit_Nm)
     out0 = ctrl.step(observe(context, 0.0, Q_START, np.zeros(2)))
     assert out0.solve_ms is not None and out0.info["mpc_solved"]

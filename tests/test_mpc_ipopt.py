@@ -328,6 +328,7 @@ SQP_TIGHT_OPTIONS: dict[str, object] = {
     "max_iterations": 200,
     "step_tolerance_rad_s2": 1e-7,
     "qp_eps_abs": 1e-8,
+    "deadline_ms": None,
 }
 
 

@@ -109,11 +109,11 @@ def assert_within_qp_tolerance(solver: SQPSolver, stage: MPCStage, u: np.ndarray
 
 
 def test_solver_implements_the_protocol(two_link_ctx: ControllerContext) -> None:
-    solver = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp")
+    solver = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp", deadline_ms=None)
     assert isinstance(solver, MPCSolver)
     assert solver.name == "proxsuite" and solver.mode == "sqp"
     with pytest.raises(ControllerError, match="unknown SQP option"):
-        SQPSolver(two_link_ctx, PROGRAMME, mode="sqp", tolerance=1.0)
+        SQPSolver(two_link_ctx, PROGRAMME, mode="sqp", deadline_ms=None, tolerance=1.0)
     assert SQPSolver(two_link_ctx, PROGRAMME).mode == "rti"  # the default, as in the controller
     with pytest.raises(ConfigError, match="'sqp' or 'rti'") as info:
         SQPSettings(mode="fast")  # type: ignore[arg-type]
@@ -125,7 +125,12 @@ def test_solver_implements_the_protocol(two_link_ctx: ControllerContext) -> None
 
 def test_sqp_converges_to_the_nlp_optimum(two_link_ctx: ControllerContext) -> None:
     solver = SQPSolver(
-        two_link_ctx, PROGRAMME, mode="sqp", step_tolerance_rad_s2=1e-6, max_iterations=30
+        two_link_ctx,
+        PROGRAMME,
+        mode="sqp",
+        deadline_ms=None,
+        step_tolerance_rad_s2=1e-6,
+        max_iterations=30,
     )
     stage = make_stage(two_link_ctx, Q_START)
     sol = solver.solve(stage)
@@ -155,7 +160,7 @@ def test_sqp_converges_to_the_nlp_optimum(two_link_ctx: ControllerContext) -> No
 
 
 def test_qp_is_allocated_once_and_warm_started(two_link_ctx: ControllerContext) -> None:
-    solver = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp")
+    solver = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp", deadline_ms=None)
     hard, elastic = solver.qp.hard_solver.qp, solver.qp.elastic_solver.qp
     # Warm start from the SQP's current guess (primal); see docs/performance.md.
     assert hard.settings.initial_guess == proxqp.InitialGuess.WARM_START
@@ -218,7 +223,7 @@ def test_infeasible_image_bound_activates_the_image_slack(two_link: RobotModel) 
     feats = paper_features(two_link)
     # v0 = 433 px at the start; an upper bound of 300 px cannot be met at step 1.
     ctx = make_context(two_link, feats, image_upper_px=np.array([1280.0, 300.0]))
-    solver = SQPSolver(ctx, PROGRAMME, mode="sqp")
+    solver = SQPSolver(ctx, PROGRAMME, mode="sqp", deadline_ms=None)
     sol = solver.solve(make_stage(ctx, Q_START))
     assert sol.active_slacks["image"] > 1.0
     assert sol.active_slacks["terminal"] == pytest.approx(0.0, abs=1e-6)
@@ -230,7 +235,7 @@ def test_infeasible_image_bound_activates_the_image_slack(two_link: RobotModel) 
 def test_infeasible_hard_torque_rows_raise(two_link: RobotModel) -> None:
     # Gravity needs (12.6, 3.9) N m at q(0); holding both within 0.5 N m would need |u_2| ~ 25.
     ctx = make_context(two_link, paper_features(two_link), torque_limit_Nm=np.full(2, 0.5))
-    solver = SQPSolver(ctx, PROGRAMME, mode="sqp")
+    solver = SQPSolver(ctx, PROGRAMME, mode="sqp", deadline_ms=None)
     with pytest.raises(SolverError, match="hard constraints") as info:
         solver.solve(make_stage(ctx, Q_START))
     assert info.value.status is not None
@@ -238,11 +243,14 @@ def test_infeasible_hard_torque_rows_raise(two_link: RobotModel) -> None:
 
 def test_classical_ignores_the_torque_limit(two_link_ctx: ControllerContext) -> None:
     classical = SQPSolver(
-        two_link_ctx, replace(PROGRAMME, torque_limits=False, force_limit=False), mode="sqp"
+        two_link_ctx,
+        replace(PROGRAMME, torque_limits=False, force_limit=False),
+        mode="sqp",
+        deadline_ms=None,
     )
     assert "torque" not in classical.families and "force" not in classical.families
     sol = classical.solve(make_stage(two_link_ctx, Q_START))
-    ev = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp").evaluate(
+    ev = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp", deadline_ms=None).evaluate(
         make_stage(two_link_ctx, Q_START), sol.u
     )
     assert ev.violations["torque"] > 1.0  # what the proposed MPC prevents
@@ -260,7 +268,9 @@ def test_rti_runs_exactly_one_qp(two_link_ctx: ControllerContext) -> None:
     u = sol.u
     for _ in range(15):
         u = solver.solve(stage, u).u
-    ref = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp", step_tolerance_rad_s2=1e-7).solve(stage)
+    ref = SQPSolver(
+        two_link_ctx, PROGRAMME, mode="sqp", deadline_ms=None, step_tolerance_rad_s2=1e-7
+    ).solve(stage)
     np.testing.assert_allclose(u, ref.u, atol=1e-4)
 
 
@@ -275,7 +285,7 @@ def test_shift_plan() -> None:
 
 def test_stage_and_plan_errors(two_link_ctx: ControllerContext) -> None:
     """Hand-built stages are checked by check_stage (the solver does not check them per call)."""
-    solver = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp")
+    solver = SQPSolver(two_link_ctx, PROGRAMME, mode="sqp", deadline_ms=None)
     stage = make_stage(two_link_ctx, Q_START)
     check_stage(stage, PROGRAMME, two_link_ctx)
     check_stage(stage, PROGRAMME)  # dimensions from the stage itself
@@ -325,7 +335,7 @@ def test_ur5_six_joints(ur5: RobotModel) -> None:
         image_lower_px=np.zeros(8),
         image_upper_px=np.tile([640.0, 480.0], 4),
     )
-    solver = SQPSolver(ctx, PROGRAMME, mode="sqp", max_iterations=20)
+    solver = SQPSolver(ctx, PROGRAMME, mode="sqp", deadline_ms=None, max_iterations=20)
     stage = MPCStage(
         **{**make_stage(ctx, q0).__dict__, "force_direction_world": np.array([0.0, 0.0, -1.0])}
     )
@@ -350,6 +360,7 @@ def test_sqp_matches_the_ipopt_reference(two_link_ctx: ControllerContext, progra
         two_link_ctx,
         prog,
         mode="sqp",
+        deadline_ms=None,
         step_tolerance_rad_s2=1e-7,
         max_iterations=30,
         qp_eps_abs=1e-9,

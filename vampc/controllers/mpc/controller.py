@@ -307,12 +307,17 @@ class MPCController(Controller):
         }
         if solved:
             active = {f: v for f, v in sol.active_slacks.items() if v > _SLACK_EVENT_TOL}
-            if active or not sol.converged:
-                info["events"] = {
+            if active or not sol.converged or sol.deadline_hit:
+                event: dict[str, Any] = {
                     "kind": "mpc",
                     "status": sol.status,
                     "active_slacks": active,
                 }
+                if sol.deadline_hit:
+                    # The solve was cut short by sqp.deadline_ms: say so, and with which plan.
+                    event["deadline_plan"] = sol.deadline_plan
+                    event["solve_ms"] = sol.solve_time_ms
+                info["events"] = event
         return ControlOutput(
             torque_Nm=command.torque_Nm,
             reference_features_px=s_r,

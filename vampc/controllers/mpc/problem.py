@@ -376,6 +376,15 @@ class MPCSolution:
             (:func:`force_substep_schedule`), N, shape (n_sub,).
         qp_solve_time_ms: Wall time spent inside ProxSuite (``update`` + ``solve`` of every QP
             of the call), ms: the bare QP share of ``solve_time_ms`` (0 for IPOPT).
+        deadline_hit: True if the solve was cut short by its time budget
+            (``SQPSettings.deadline_ms``); ``status`` is then ``"deadline"``.
+        deadline_plan: Which plan a solve cut short returned (``""`` otherwise):
+            ``"sqp_guess"`` (the SQP's current guess, mode ``sqp``), ``"qp_iterate"`` (the
+            truncated QP's last iterate), ``"qp_solution"`` (the last QP solved to tolerance,
+            mode ``sqp``), each only if it meets the hard rows (acceleration box, hard torque
+            and force rows, linearised at the last guess, within
+            :data:`~vampc.controllers.mpc.qp.HARD_FEASIBILITY_TOL`), else ``"warm_start"`` (the
+            initial guess clipped to the box).
     """
 
     u: FloatArray
@@ -393,6 +402,8 @@ class MPCSolution:
     solve_time_ms: float
     force_substep_pred: FloatArray = field(default_factory=lambda: np.zeros(0))
     qp_solve_time_ms: float = 0.0
+    deadline_hit: bool = False
+    deadline_plan: str = ""
 
 
 @dataclass(frozen=True)
@@ -505,7 +516,14 @@ class SQPSettings:
             is three orders below ``step_tolerance_rad_s2``; 1e-7 made the degenerate QPs of a
             tool held at its force bound (many nearly parallel active force rows) take up to
             hundreds of ProxSuite iterations.
-        qp_max_iterations: ProxSuite iteration cap per QP.
+        qp_max_iterations: ProxSuite iteration cap per QP (of the elastic stage; the hard
+            stage has its own, lower cap, :class:`~vampc.controllers.mpc.qp.SoftQP`).
+        deadline_ms: Wall-time budget of one MPC solve, ms (default 5, a quarter of the 20 ms
+            period at 50 Hz), or None (YAML ``null``) for no budget. The SQP checks the time
+            between its iterations and before the elastic stage, and caps each ProxSuite solve's
+            iterations by the time left and the measured time per iteration; a solve cut short
+            returns the best plan it has that meets the hard rows (or the shifted warm start)
+            with ``status="deadline"`` and ``deadline_hit`` set (docs/mpc.md, "Deadline").
     """
 
     mode: Literal["sqp", "rti"] = "rti"
@@ -516,6 +534,7 @@ class SQPSettings:
     armijo: Annotated[float, Field(strict=True, gt=0.0, lt=1.0)] = 1e-4
     qp_eps_abs: PositiveNum = 1e-6
     qp_max_iterations: PositiveInt = 1000
+    deadline_ms: PositiveNum | None = 5.0
 
 
 def check_stage(

@@ -39,9 +39,11 @@ log bit for bit in every process (issue 9).
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 import types
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -120,6 +122,8 @@ _MU_IN_INITIAL = 1e-2
 # only reported when certain; the hard stage's iteration cap still hands over quickly.
 _EPS_PRIMAL_INFEASIBLE = 1e-9
 _RHO_INITIAL = 1e-6
+# Weight of the newest measurement in ProxQPSolver.iteration_time_ms (exponential average).
+_ITERATION_TIME_WEIGHT = 0.25
 
 _STATUS_NAMES = {
     proxqp.PROXQP_SOLVED: "solved",
@@ -195,6 +199,9 @@ class QPResult:
         status: ``"solved"``, ``"max_iter_reached"``, ``"primal_infeasible"``, ...
         iterations: ProxSuite iterations.
         solve_time_ms: Wall time of ``update`` + ``solve``, ms.
+        deadline_hit: True if the solve was cut short by its deadline: not solved with
+            iteration caps lowered by the time left, or not run at all (status ``"deadline"``,
+            ``x`` the starting point) because not even one iteration fitted.
     """
 
     x: FloatArray
@@ -202,6 +209,7 @@ class QPResult:
     status: str
     iterations: int
     solve_time_ms: float
+    deadline_hit: bool = False
 
     @property
     def solved(self) -> bool:
@@ -215,6 +223,20 @@ def _finite(values: FloatArray) -> FloatArray:
     return np.maximum(out, -INFINITY, out=out)
 
 
+def _fit(time_left_ms: float, per_iteration_ms: float | None, cap: int) -> int:
+    """How many iterations of ``per_iteration_ms`` fit in ``time_left_ms``, at most ``cap``."""
+    if per_iteration_ms is None or per_iteration_ms * cap <= time_left_ms:
+        return cap
+    return min(cap, math.floor(time_left_ms / per_iteration_ms))
+
+
+def _average(previous: float | None, measured: float) -> float:
+    """The exponential average of the iteration times, with ``measured`` the newest, ms."""
+    if previous is None:
+        return measured
+    return previous + _ITERATION_TIME_WEIGHT * (measured - previous)
+
+
 class ProxQPSolver:
     """One dense ProxSuite QP of fixed dimensions, allocated once and warm-started.
 
@@ -222,11 +244,23 @@ class ProxQPSolver:
         n_variables: Number of variables.
         n_in: Number of inequality rows (constant; pad unused rows with ``-INF <= 0 <= INF``).
         eps_abs: Absolute tolerance of ProxSuite.
-        max_iterations: ProxSuite iteration cap.
+        max_iterations: ProxSuite iteration cap (``settings.max_iter``, outer iterations).
+        warm_start: ``"primal"`` or ``"previous_result"`` (see :meth:`solve`).
+        clock: The wall clock, s (default ``time.perf_counter``; a test may pass a fake one to
+            make a deadline deterministic).
 
     Attributes:
         qp: The ``proxsuite.proxqp.dense.QP`` object (the same object for every solve).
         n_solves: Number of solves so far.
+        max_iterations: The configured cap of ``settings.max_iter`` (outer iterations).
+        max_inner_iterations: The configured cap of ``settings.max_iter_in`` (inner iterations
+            per outer one, ProxSuite's default).
+        iteration_time_ms: Measured wall time per ProxSuite iteration (the inner iterations
+            ProxSuite counts, :attr:`QPResult.iterations`; ``solve`` only, without ``update``),
+            ms: an exponential average over the solves (weight 0.25 on the newest), None before
+            the first solve that iterated. Settable (a prior before the first measurement).
+        outer_iteration_time_ms: The same per outer iteration (ProxSuite's ``iter_ext``, each
+            of one or more inner iterations), ms; None before the first solve that took one.
     """
 
     def __init__(
@@ -237,6 +271,7 @@ class ProxQPSolver:
         eps_abs: float = 1e-7,
         max_iterations: int = 1000,
         warm_start: Literal["primal", "previous_result"] = "primal",
+        clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         if warm_start not in ("primal", "previous_result"):
             raise SolverError(
@@ -263,6 +298,11 @@ class ProxQPSolver:
             if warm_start == "primal"
             else proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         )
+        self.max_iterations = int(max_iterations)
+        self.max_inner_iterations = int(settings.max_iter_in)
+        self.clock = clock
+        self.iteration_time_ms: float | None = None
+        self.outer_iteration_time_ms: float | None = None
         self._initialised = False
         self._x_previous = np.zeros(self.n_variables)
         self.n_solves = 0
@@ -271,7 +311,29 @@ class ProxQPSolver:
         """Drop the warm start: the next solve re-initialises the QP (same object)."""
         self._initialised = False
 
-    def solve(self, problem: QPProblem, x0: FloatArray | None = None) -> QPResult:
+    def iteration_caps(self, time_left_ms: float) -> tuple[int, int]:
+        """``(max_iter, max_iter_in)`` for a solve that must end within ``time_left_ms``, ms.
+
+        ``max_iter`` (outer iterations) is ``floor(time_left_ms / outer_iteration_time_ms)``
+        (:attr:`iteration_time_ms` until an outer iteration is measured: each takes at least one
+        inner iteration), ``max_iter_in`` (inner iterations per outer one) is
+        ``floor(time_left_ms / iteration_time_ms)``, each never more than its configured cap
+        (:attr:`max_iterations`, :attr:`max_inner_iterations`), both caps while nothing is
+        measured; ``(0, 0)`` when the time is up or not one iteration fits. The estimates are
+        averages: a solve whose iterations are slower than usual may overrun by that much.
+        """
+        if time_left_ms <= 0.0:
+            return 0, 0
+        inner = self.iteration_time_ms
+        outer = self.outer_iteration_time_ms or inner
+        return (
+            _fit(time_left_ms, outer, self.max_iterations),
+            _fit(time_left_ms, inner, self.max_inner_iterations),
+        )
+
+    def solve(
+        self, problem: QPProblem, x0: FloatArray | None = None, *, deadline_s: float | None = None
+    ) -> QPResult:
         """Solve ``problem`` (``init`` the first time, then ``update``), warm-started.
 
         With ``warm_start="primal"`` (default) ProxSuite starts from the primal point ``x0`` (or
@@ -280,9 +342,15 @@ class ProxQPSolver:
         The previous multipliers mislead ProxSuite when the active set changes between SQP
         iterations (hundreds of iterations instead of a few, docs/performance.md).
 
+        With a deadline, after ``update`` ProxSuite's ``max_iter`` and ``max_iter_in`` are set
+        by :meth:`iteration_caps` from the time left; if not one iteration fits, ProxSuite is
+        not run (status ``"deadline"``, ``x`` the starting point). Without one, the configured
+        caps. Either way the solve's time per iteration updates :attr:`iteration_time_ms`.
+
         Args:
             problem: The data; its dimensions must match the solver's.
             x0: Primal starting point, shape (n,), for the ``"primal"`` warm start.
+            deadline_s: The time by which the solve must end, on :attr:`clock`, s; or None.
 
         Returns:
             The result (status not checked here: see :meth:`SoftQP.solve`).
@@ -297,7 +365,8 @@ class ProxQPSolver:
                 status="dimension_mismatch",
             )
         qp = self.qp
-        start = time.perf_counter()
+        clock = self.clock
+        start = clock()
         try:
             if not self._initialised:
                 qp.init(
@@ -314,23 +383,56 @@ class ProxQPSolver:
                     l_box=problem.l_box, u_box=problem.u_box,
                     mu_in=_MU_IN_INITIAL, rho=_RHO_INITIAL,
                 )  # fmt: skip
+            solve_start = clock()
+            if deadline_s is None:
+                max_iter, max_iter_in = self.max_iterations, self.max_inner_iterations
+            else:
+                max_iter, max_iter_in = self.iteration_caps(1e3 * (deadline_s - solve_start))
+                if max_iter == 0:
+                    return self._not_run(x0, start)
+            settings = qp.settings
+            settings.max_iter = max_iter
+            settings.max_iter_in = max_iter_in
             if self.warm_start == "primal":
                 qp.solve(self._x_previous if x0 is None else x0, None, None)
             else:
                 qp.solve()
         except (RuntimeError, ValueError, TypeError) as e:
             raise SolverError(f"ProxSuite failed: {e}", status="exception") from e
-        elapsed_ms = 1e3 * (time.perf_counter() - start)
+        end = clock()
         self.n_solves += 1
         results = qp.results
         info = results.info
+        iterations = int(info.iter)
+        solve_ms = 1e3 * (end - solve_start)
+        if iterations > 0:
+            self.iteration_time_ms = _average(self.iteration_time_ms, solve_ms / iterations)
+        if info.iter_ext > 0:
+            self.outer_iteration_time_ms = _average(
+                self.outer_iteration_time_ms, solve_ms / int(info.iter_ext)
+            )
         self._x_previous[:] = results.x
+        status = _STATUS_NAMES.get(info.status, str(info.status))
         return QPResult(
             x=np.array(results.x),
             z=np.array(results.z[: self.n_in]),
-            status=_STATUS_NAMES.get(info.status, str(info.status)),
-            iterations=int(info.iter),
-            solve_time_ms=elapsed_ms,
+            status=status,
+            iterations=iterations,
+            solve_time_ms=1e3 * (end - start),
+            deadline_hit=status != "solved"
+            and (max_iter < self.max_iterations or max_iter_in < self.max_inner_iterations),
+        )
+
+    def _not_run(self, x0: FloatArray | None, start: float) -> QPResult:
+        """The result of a solve whose deadline left no time for one iteration."""
+        x = np.array(self._x_previous if x0 is None or self.warm_start != "primal" else x0)
+        return QPResult(
+            x=x,
+            z=np.zeros(self.n_in),
+            status="deadline",
+            iterations=0,
+            solve_time_ms=1e3 * (self.clock() - start),
+            deadline_hit=True,
         )
 
 
@@ -345,6 +447,9 @@ class SoftQPResult:
         status: Status of the stage that produced ``u``.
         iterations: ProxSuite iterations of both stages.
         solve_time_ms: Wall time of both stages, ms.
+        deadline_hit: True if the deadline cut the solve short (status ``"deadline"``): ``u`` is
+            then the last iterate of the stage that ran (the starting point if none ran), not
+            checked against any row (the caller checks the hard rows).
     """
 
     u: FloatArray
@@ -353,6 +458,7 @@ class SoftQPResult:
     status: str
     iterations: int
     solve_time_ms: float
+    deadline_hit: bool = False
 
 
 class SoftQP:
@@ -371,6 +477,8 @@ class SoftQP:
         hard_max_iterations: ProxSuite iteration cap of the hard stage: ProxSuite does not always
             detect an infeasible hard stage, and a feasible one converges in a few iterations
             when warm-started, so a low cap hands over to the elastic stage quickly.
+        clock: The wall clock of the deadline, s (default ``time.perf_counter``; shared with
+            both ProxSuite solvers).
 
     Attributes:
         hard: The hard-stage problem data (inspectable).
@@ -388,6 +496,7 @@ class SoftQP:
         eps_abs: float = 1e-7,
         max_iterations: int = 1000,
         hard_max_iterations: int = 50,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         if not slack_penalty > 0.0:
             raise SolverError(f"slack_penalty must be > 0, got {slack_penalty}")
@@ -426,12 +535,21 @@ class SoftQP:
         self._inv_norm = np.ones(r)
         self._min_row_norm = _MIN_ROW_NORM
         self._scaled_G = np.zeros((r, n_u))
+        self.clock = clock
         self.hard_solver = ProxQPSolver(
-            n_u, r, eps_abs=eps_abs, max_iterations=hard_max_iterations if n_s else max_iterations
+            n_u,
+            r,
+            eps_abs=eps_abs,
+            max_iterations=hard_max_iterations if n_s else max_iterations,
+            clock=clock,
         )
         self.elastic_solver = ProxQPSolver(
-            n_u + n_s, n_h + 2 * n_s, eps_abs=eps_abs, max_iterations=max_iterations
+            n_u + n_s, n_h + 2 * n_s, eps_abs=eps_abs, max_iterations=max_iterations, clock=clock
         )
+        # Prior of the elastic stage's time per iteration before its first solve: the hard
+        # stage's, times the ratio of the squared KKT sizes (dense factorisation updates).
+        hard_kkt, elastic_kkt = 2 * n_u + r, 2 * (n_u + n_s) + n_h + 2 * n_s
+        self._elastic_time_ratio = (elastic_kkt / hard_kkt) ** 2 if hard_kkt else 1.0
 
     def reset(self) -> None:
         """Drop both warm starts."""
@@ -439,14 +557,24 @@ class SoftQP:
         self.elastic_solver.reset()
 
     def solve(
-        self, *, initial_u: FloatArray | None = None, force_elastic: bool = False
+        self,
+        *,
+        initial_u: FloatArray | None = None,
+        force_elastic: bool = False,
+        deadline_s: float | None = None,
     ) -> SoftQPResult:
         """Solve the QP held in the attributes.
+
+        With a deadline, each stage's ProxSuite iterations are capped by the time left
+        (:meth:`ProxQPSolver.solve`), and the elastic stage does not start once the deadline has
+        passed; a stage cut short returns its last iterate with ``deadline_hit`` (no error: the
+        caller checks the hard rows and falls back).
 
         Args:
             initial_u: Primal starting point for U (the SQP's current guess), or None for the
                 previous solution. Slacks start at 0.
             force_elastic: Skip the hard stage (testing, or a known-infeasible hard part).
+            deadline_s: The time by which the solve must end, on :attr:`clock`, s; or None.
 
         Returns:
             The solution.
@@ -454,7 +582,7 @@ class SoftQP:
         Raises:
             SolverError: If the elastic stage is primal infeasible (the hard rows and the box
                 alone cannot be met) or returns a non-finite solution; ``status`` carries
-                ProxSuite's status.
+                ProxSuite's status. Not raised for a solve cut short by the deadline.
         """
         lo = _finite(self.lower)
         up = _finite(self.upper)
@@ -480,9 +608,11 @@ class SoftQP:
             h.u[:] = up_scaled
             h.l_box[:] = box_lo
             h.u_box[:] = box_up
-            res = self.hard_solver.solve(h, initial_u)
+            res = self.hard_solver.solve(h, initial_u, deadline_s=deadline_s)
             iterations += res.iterations
             elapsed += res.solve_time_ms
+            if res.deadline_hit:
+                return self._deadline_result(res.x, None, False, iterations, elapsed)
             # Multipliers of the original rows: z_r = z_scaled,r / ||G_r||.
             if (
                 res.solved
@@ -505,6 +635,8 @@ class SoftQP:
                     u=res.x, row_slack=np.zeros(self.n_rows), elastic=False, status=res.status,
                     iterations=iterations, solve_time_ms=elapsed,
                 )  # fmt: skip
+            if deadline_s is not None and self.clock() >= deadline_s:
+                return self._deadline_result(res.x, None, False, iterations, elapsed)
         e = self.elastic
         n_h = self.hard_index.shape[0]
         e.H[:n_u, :n_u] = self.H
@@ -528,9 +660,16 @@ class SoftQP:
         if initial_u is not None:
             x0 = self._elastic_x0
             x0[:n_u] = initial_u
-        res = self.elastic_solver.solve(e, x0)
+        elastic_solver = self.elastic_solver
+        if elastic_solver.iteration_time_ms is None:
+            hard_time = self.hard_solver.iteration_time_ms
+            if hard_time is not None:
+                elastic_solver.iteration_time_ms = hard_time * self._elastic_time_ratio
+        res = elastic_solver.solve(e, x0, deadline_s=deadline_s)
         iterations += res.iterations
         elapsed += res.solve_time_ms
+        if res.deadline_hit:
+            return self._deadline_result(res.x[:n_u], res.x[n_u:], True, iterations, elapsed)
         self._raise_if_failed(
             res.status, res.x, "elastic", self._hard_violation(res.x[:n_u], lo, up)
         )
@@ -539,6 +678,23 @@ class SoftQP:
         return SoftQPResult(
             u=res.x[:n_u], row_slack=row_slack, elastic=True, status=res.status,
             iterations=iterations, solve_time_ms=elapsed,
+        )  # fmt: skip
+
+    def _deadline_result(
+        self,
+        u: FloatArray,
+        slacks: FloatArray | None,
+        elastic: bool,
+        iterations: int,
+        elapsed_ms: float,
+    ) -> SoftQPResult:
+        """A solve cut short by the deadline: the last iterate ``u`` (and its slacks)."""
+        row_slack = np.zeros(self.n_rows)
+        if slacks is not None:
+            row_slack[self.soft_index] = np.maximum(slacks, 0.0)
+        return SoftQPResult(
+            u=u, row_slack=row_slack, elastic=elastic, status="deadline",
+            iterations=iterations, solve_time_ms=elapsed_ms, deadline_hit=True,
         )  # fmt: skip
 
     def _hard_violation(self, u: FloatArray, lower: FloatArray, upper: FloatArray) -> float:

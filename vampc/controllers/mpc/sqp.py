@@ -24,6 +24,10 @@ The SQP (:class:`SQPSolver`, ``solver: proxsuite``):
 - Real-time iteration (``mode="rti"``, the default of
   :class:`~vampc.controllers.mpc.problem.SQPSettings`): exactly one QP per call, full step, the
   linearised prediction as above.
+- Deadline (``SQPSettings.deadline_ms``, docs/mpc.md "Deadline"): the time is checked before
+  every QP and between backtracks, each QP's ProxSuite iterations are capped by the time left
+  (:class:`~vampc.controllers.mpc.qp.SoftQP`); a solve cut short returns the best plan it has
+  that meets the hard rows (:meth:`SQPSolver._deadline_solution`) with ``status="deadline"``.
 
 A fixed point of the SQP is a KKT point of the programme whatever the (positive definite) Hessian
 approximation, so the SQP converges to the same optimum as the IPOPT reference (checked in
@@ -33,6 +37,7 @@ tests/test_mpc_sqp.py with SciPy's SLSQP on the same programme).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import fields, replace
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -48,7 +53,7 @@ from vampc.controllers.mpc.problem import (
     MPCStage,
     SQPSettings,
 )
-from vampc.controllers.mpc.qp import SoftQP
+from vampc.controllers.mpc.qp import HARD_FEASIBILITY_TOL, SoftQP, SoftQPResult
 from vampc.errors import ControllerError
 
 if TYPE_CHECKING:
@@ -73,6 +78,9 @@ class SQPSolver:
         context: The controller's models and limits.
         programme: The programme (checked on its construction).
         settings: SQP settings (default :class:`~vampc.controllers.mpc.problem.SQPSettings`).
+        clock: The wall clock of the deadline (``settings.deadline_ms``) and of the reported
+            times, s (default ``time.perf_counter``; a test may pass a fake one to make a
+            deadline deterministic).
         **options: Overrides of ``settings`` fields (e.g. ``mode="sqp"``, ``max_iterations=5``).
 
     Raises:
@@ -87,6 +95,8 @@ class SQPSolver:
         context: ControllerContext,
         programme: MPCProgramme,
         settings: SQPSettings | None = None,
+        *,
+        clock: Callable[[], float] = time.perf_counter,
         **options: Any,
     ) -> None:
         settings = settings or SQPSettings()
@@ -129,7 +139,9 @@ class SQPSolver:
             programme.slack_penalty * self._scale,
             eps_abs=self.settings.qp_eps_abs,
             max_iterations=self.settings.qp_max_iterations,
+            clock=clock,
         )
+        self.clock = clock
         self.qp.box_lower[:] = self._box_lower
         self.qp.box_upper[:] = self._box_upper
         self._lin = p.allocate()
@@ -139,6 +151,7 @@ class SQPSolver:
         self._row_lower = np.zeros(self.n_rows)
         self._row_upper = np.zeros(self.n_rows)
         self._soft = soft
+        self._hard_rows = np.flatnonzero(~soft)
         self._soft_rows_by_family = [
             (c.family, np.flatnonzero(c.rows.soft) + sl.start)
             for c, sl in zip(self.constraints, self._slices, strict=True)
@@ -168,12 +181,19 @@ class SQPSolver:
         return [c.family for c in self.constraints]
 
     def solve(self, stage: MPCStage, initial_guess: FloatArray | None = None) -> MPCSolution:
-        """Solve the programme for one MPC call (see :class:`MPCSolver`; stage not checked)."""
-        start = time.perf_counter()
+        """Solve the programme for one MPC call (see :class:`MPCSolver`; stage not checked).
+
+        Within ``settings.deadline_ms`` (module docstring): a solve cut short returns
+        :meth:`_deadline_solution` with ``status="deadline"`` and ``deadline_hit`` set.
+        """
+        clock = self.clock
+        start = clock()
+        s = self.settings
+        deadline = None if s.deadline_ms is None else start + 1e-3 * s.deadline_ms
         p = self.predictor
         p.set_stage(stage)
         u = self._initial_plan(initial_guess)
-        s = self.settings
+        u_start = u.copy()
         lin = p.linearise(u, self._lin)
         self._tol_rows[:] = 0.0
         self._tol_box[:] = 0.0
@@ -184,12 +204,23 @@ class SQPSolver:
         converged = False
         status = "max_iterations"
         final_qp = None
+        deadline_hit = False
+        truncated: FloatArray | None = None  # the last iterate of a QP cut short
+        last_qp: FloatArray | None = None  # the last QP solution (mode sqp)
         self.step_norms = []
-        for iterations in range(1, s.max_iterations + 1):  # noqa: B007
+        for iterations in range(1, s.max_iterations + 1):
+            if deadline is not None and clock() >= deadline:
+                deadline_hit = True
+                iterations -= 1
+                break
             self._build_qp(lin, stage)
-            res = self.qp.solve(initial_u=lin.u_flat)
+            res = self.qp.solve(initial_u=lin.u_flat, deadline_s=deadline)
             qp_iterations += res.iterations
             qp_time_ms += res.solve_time_ms
+            if res.deadline_hit:
+                deadline_hit = True
+                truncated = res.u
+                break
             step = res.u - u
             step_norm = float(np.max(np.abs(step), initial=0.0))
             if s.mode == "rti" or step_norm < s.step_tolerance_rad_s2:
@@ -200,6 +231,7 @@ class SQPSolver:
                 converged = True
                 status = "rti" if s.mode == "rti" else "converged"
                 break
+            last_qp = res.u
             model = self._model_cost(lin, stage, res.u) + self.programme.slack_penalty * float(
                 res.row_slack.sum()
             )
@@ -217,6 +249,7 @@ class SQPSolver:
                     not s.line_search
                     or trial_merit <= merit + s.armijo * alpha * predicted
                     or backtrack == s.max_backtracks
+                    or (deadline is not None and clock() >= deadline)
                 ):
                     break
                 alpha *= 0.5
@@ -229,11 +262,17 @@ class SQPSolver:
                 converged = True
                 status = "converged"
                 break
-        if final_qp is not None:
+        if deadline_hit:
+            guess = u if self.step_norms else None
+            solution = self._deadline_solution(
+                lin, stage, cost, (guess, truncated, last_qp), u_start
+            )
+            status = "deadline"
+        elif final_qp is not None:
             solution = self._linearised_solution(lin, stage, *final_qp)
         else:
             solution = self._solution(lin, stage, cost)
-        elapsed_ms = 1e3 * (time.perf_counter() - start)
+        elapsed_ms = 1e3 * (clock() - start)
         return replace(
             solution,
             status=status,
@@ -242,6 +281,7 @@ class SQPSolver:
             qp_iterations=qp_iterations,
             solve_time_ms=elapsed_ms,
             qp_solve_time_ms=qp_time_ms,
+            deadline_hit=deadline_hit,
         )
 
     def evaluate(self, stage: MPCStage, u: FloatArray) -> MPCEvaluation:
@@ -380,6 +420,62 @@ class SQPSolver:
             shift = qp.G @ lin.u_flat - self._row_values
             np.add(self._row_lower, shift, out=qp.lower)
             np.add(self._row_upper, shift, out=qp.upper)
+
+    def _deadline_solution(
+        self,
+        lin: Linearisation,
+        stage: MPCStage,
+        cost: float,
+        candidates: tuple[FloatArray | None, FloatArray | None, FloatArray | None],
+        warm_start: FloatArray,
+    ) -> MPCSolution:
+        """The solution of a solve cut short by its deadline.
+
+        The first of ``candidates`` (the SQP's current guess if a step was taken, the last
+        iterate of a QP cut short, the last QP solution; None: absent) that meets the hard rows
+        (:meth:`_hard_violation`), else ``warm_start`` (the initial plan, clipped to the box).
+        The prediction is the guess's own if the plan is the guess of ``lin``, else linearised
+        at it (as in RTI).
+        """
+        names = ("sqp_guess", "qp_iterate", "qp_solution")
+        plan, name = warm_start, "warm_start"
+        for candidate, candidate_name in zip(candidates, names, strict=True):
+            if (
+                candidate is not None
+                and np.all(np.isfinite(candidate))
+                and self._hard_violation(lin, candidate) <= HARD_FEASIBILITY_TOL
+            ):
+                plan, name = candidate, candidate_name
+                break
+        if np.array_equal(plan, lin.u_flat):
+            solution = self._solution(lin, stage, cost)
+        else:
+            step = plan - lin.u_flat
+            values = self._row_values + self.qp.G @ step
+            row_slack = np.where(
+                self._soft, row_violation(values, self._row_lower, self._row_upper), 0.0
+            )
+            res = SoftQPResult(
+                u=plan, row_slack=row_slack, elastic=False, status="deadline", iterations=0,
+                solve_time_ms=0.0,
+            )  # fmt: skip
+            solution = self._linearised_solution(lin, stage, res, step)
+        return replace(solution, deadline_plan=name)
+
+    def _hard_violation(self, lin: Linearisation, plan: FloatArray) -> float:
+        """Largest violation of the box and the hard rows by ``plan``, linearised at ``lin``.
+
+        Row units (rad/s^2, N m, N); exact for the box and the first step's torque rows (linear
+        in U), first order for hard force rows. The rows of ``lin`` must be in the buffers
+        (:meth:`_merit`).
+        """
+        worst = float(np.max(row_violation(plan, self._box_lower, self._box_upper), initial=0.0))
+        h = self._hard_rows
+        if h.shape[0]:
+            values = self._row_values[h] + self.qp.G[h] @ (plan - lin.u_flat)
+            viol = row_violation(values, self._row_lower[h], self._row_upper[h])
+            worst = max(worst, float(np.max(viol, initial=0.0)))
+        return worst
 
     def _family_max(self, per_row: FloatArray) -> dict[str, float]:
         """Largest value of ``per_row`` over each family's soft rows."""
