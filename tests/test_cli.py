@@ -492,8 +492,10 @@ def stiff_wall(write_scenario) -> Path:
 @pytest.fixture
 def weak_motors(write_scenario) -> Path:
     """The paper scenario with 5 N m motors, below the gravity load: `proposed`'s elastic QP
-    becomes infeasible (t ~ 0.26 s)."""
-    return scenario_with(write_scenario, "weak_motors", {"robot.torque_limit_Nm": 5.0})
+    becomes infeasible (t ~ 0.26 s). Without the MPC's deadline: ProxSuite needs more than its
+    5 ms to certify that, and a step cut short returns the warm start instead of failing."""
+    overrides = {"robot.torque_limit_Nm": 5.0, "controller.params.proposed.sqp.deadline_ms": None}
+    return scenario_with(write_scenario, "weak_motors", overrides)
 
 
 @pytest.mark.parametrize(

@@ -327,8 +327,13 @@ def test_a_two_worker_local_cluster_gives_the_serial_table(
 def test_a_failed_run_is_a_row_not_an_abort(tmp_path: Path, local_client: Any) -> None:
     body = {
         "controllers": ["proposed"],
-        # 5 N m: the elastic MPC QP becomes infeasible at t ~ 0.26 s (tests/test_cli.py)
-        "vary": {"simulation.duration_s": [0.4], "robot.torque_limit_Nm": [20.0, 5.0]},
+        # 5 N m: the elastic MPC QP becomes infeasible at t ~ 0.26 s (tests/test_cli.py; no
+        # deadline, which would cut the solve short before ProxSuite certifies it)
+        "vary": {
+            "simulation.duration_s": [0.4],
+            "controller.params.proposed.sqp.deadline_ms": [None],
+            "robot.torque_limit_Nm": [20.0, 5.0],
+        },
     }
     plan = load_sweep(write_sweep(tmp_path, body))
     validate_plan(plan)
@@ -496,7 +501,8 @@ def test_the_report_gives_pass_rates_worst_runs_and_a_heat_map(tmp_path: Path) -
         "vary": {
             "simulation.duration_s": [0.4],
             "force_sensor.noise_std_N": [0.0, 0.05],
-            # 5 N m: the elastic MPC QP becomes infeasible at t ~ 0.26 s
+            # 5 N m: the elastic MPC QP becomes infeasible at t ~ 0.26 s (without the deadline)
+            "controller.params.proposed.sqp.deadline_ms": [None],
             "robot.torque_limit_Nm": [20.0, 5.0],
         },
         "rules": {"torque_limit_violation_Nm": "<= 0", "max_commanded_torque_Nm": "<= 100"},

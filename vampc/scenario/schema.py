@@ -386,7 +386,9 @@ class ControllerSelection:
     Attributes:
         name: Controller run by ``vampc run`` unless ``--controller`` says otherwise.
         params: Parameters per controller name (see each controller's ``Params``; those of
-            ``proposed``/``classical`` nest ``admittance`` and ``sqp``, docs/mpc.md).
+            ``proposed``/``classical`` nest ``admittance`` and ``sqp``, docs/mpc.md; e.g.
+            ``sqp.deadline_ms``, the MPC solve's budget per step, ms of the solver thread's CPU
+            time, default 5, ``null`` for none).
     """
 
     name: str = "ibvs"

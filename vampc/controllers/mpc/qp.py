@@ -91,6 +91,7 @@ proxqp = proxsuite.proxqp
 PROXSUITE_MODULE: str = getattr(getattr(proxsuite, "_submodule", None), "__name__", "unknown")
 
 __all__ = [
+    "DEADLINE_CLOCK",
     "HARD_FEASIBILITY_TOL",
     "INFINITY",
     "PROXSUITE_MODULE",
@@ -122,6 +123,11 @@ _MU_IN_INITIAL = 1e-2
 # only reported when certain; the hard stage's iteration cap still hands over quickly.
 _EPS_PRIMAL_INFEASIBLE = 1e-9
 _RHO_INITIAL = 1e-6
+#: The default clock of the MPC's deadline (``SQPSettings.deadline_ms``): the CPU time of the
+#: calling thread, s. On a core given to the controller it is the wall time; on a shared machine
+#: it leaves out the time the OS gives other processes, so that the budget bounds the solver's
+#: own work and the closed loop does not depend on the machine's load.
+DEADLINE_CLOCK: Callable[[], float] = time.thread_time
 # Weight of the newest measurement in ProxQPSolver.iteration_time_ms (exponential average).
 _ITERATION_TIME_WEIGHT = 0.25
 
@@ -246,8 +252,9 @@ class ProxQPSolver:
         eps_abs: Absolute tolerance of ProxSuite.
         max_iterations: ProxSuite iteration cap (``settings.max_iter``, outer iterations).
         warm_start: ``"primal"`` or ``"previous_result"`` (see :meth:`solve`).
-        clock: The wall clock, s (default ``time.perf_counter``; a test may pass a fake one to
-            make a deadline deterministic).
+        clock: The clock of the deadlines and of :attr:`iteration_time_ms`, s (default
+            :data:`DEADLINE_CLOCK`; a test may pass a fake one to make a deadline
+            deterministic). ``solve_time_ms`` is wall time whatever the clock.
 
     Attributes:
         qp: The ``proxsuite.proxqp.dense.QP`` object (the same object for every solve).
@@ -271,7 +278,7 @@ class ProxQPSolver:
         eps_abs: float = 1e-7,
         max_iterations: int = 1000,
         warm_start: Literal["primal", "previous_result"] = "primal",
-        clock: Callable[[], float] = time.perf_counter,
+        clock: Callable[[], float] = DEADLINE_CLOCK,
     ) -> None:
         if warm_start not in ("primal", "previous_result"):
             raise SolverError(
@@ -365,8 +372,7 @@ class ProxQPSolver:
                 status="dimension_mismatch",
             )
         qp = self.qp
-        clock = self.clock
-        start = clock()
+        start = time.perf_counter()
         try:
             if not self._initialised:
                 qp.init(
@@ -383,10 +389,10 @@ class ProxQPSolver:
                     l_box=problem.l_box, u_box=problem.u_box,
                     mu_in=_MU_IN_INITIAL, rho=_RHO_INITIAL,
                 )  # fmt: skip
-            solve_start = clock()
             if deadline_s is None:
                 max_iter, max_iter_in = self.max_iterations, self.max_inner_iterations
             else:
+                solve_start = self.clock()
                 max_iter, max_iter_in = self.iteration_caps(1e3 * (deadline_s - solve_start))
                 if max_iter == 0:
                     return self._not_run(x0, start)
@@ -399,18 +405,13 @@ class ProxQPSolver:
                 qp.solve()
         except (RuntimeError, ValueError, TypeError) as e:
             raise SolverError(f"ProxSuite failed: {e}", status="exception") from e
-        end = clock()
+        end = time.perf_counter()
         self.n_solves += 1
         results = qp.results
         info = results.info
         iterations = int(info.iter)
-        solve_ms = 1e3 * (end - solve_start)
-        if iterations > 0:
-            self.iteration_time_ms = _average(self.iteration_time_ms, solve_ms / iterations)
-        if info.iter_ext > 0:
-            self.outer_iteration_time_ms = _average(
-                self.outer_iteration_time_ms, solve_ms / int(info.iter_ext)
-            )
+        if deadline_s is not None:
+            self._measure(1e3 * (self.clock() - solve_start), iterations, int(info.iter_ext))
         self._x_previous[:] = results.x
         status = _STATUS_NAMES.get(info.status, str(info.status))
         return QPResult(
@@ -423,6 +424,15 @@ class ProxQPSolver:
             and (max_iter < self.max_iterations or max_iter_in < self.max_inner_iterations),
         )
 
+    def _measure(self, solve_ms: float, iterations: int, outer_iterations: int) -> None:
+        """Update the iteration-time averages with one solve (ms on :attr:`clock`)."""
+        if iterations > 0:
+            self.iteration_time_ms = _average(self.iteration_time_ms, solve_ms / iterations)
+        if outer_iterations > 0:
+            self.outer_iteration_time_ms = _average(
+                self.outer_iteration_time_ms, solve_ms / outer_iterations
+            )
+
     def _not_run(self, x0: FloatArray | None, start: float) -> QPResult:
         """The result of a solve whose deadline left no time for one iteration."""
         x = np.array(self._x_previous if x0 is None or self.warm_start != "primal" else x0)
@@ -431,7 +441,7 @@ class ProxQPSolver:
             z=np.zeros(self.n_in),
             status="deadline",
             iterations=0,
-            solve_time_ms=1e3 * (self.clock() - start),
+            solve_time_ms=1e3 * (time.perf_counter() - start),
             deadline_hit=True,
         )
 
@@ -477,8 +487,8 @@ class SoftQP:
         hard_max_iterations: ProxSuite iteration cap of the hard stage: ProxSuite does not always
             detect an infeasible hard stage, and a feasible one converges in a few iterations
             when warm-started, so a low cap hands over to the elastic stage quickly.
-        clock: The wall clock of the deadline, s (default ``time.perf_counter``; shared with
-            both ProxSuite solvers).
+        clock: The clock of the deadline, s (default :data:`DEADLINE_CLOCK`; shared with both
+            ProxSuite solvers).
 
     Attributes:
         hard: The hard-stage problem data (inspectable).
@@ -496,7 +506,7 @@ class SoftQP:
         eps_abs: float = 1e-7,
         max_iterations: int = 1000,
         hard_max_iterations: int = 50,
-        clock: Callable[[], float] = time.perf_counter,
+        clock: Callable[[], float] = DEADLINE_CLOCK,
     ) -> None:
         if not slack_penalty > 0.0:
             raise SolverError(f"slack_penalty must be > 0, got {slack_penalty}")

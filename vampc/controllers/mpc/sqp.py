@@ -53,7 +53,7 @@ from vampc.controllers.mpc.problem import (
     MPCStage,
     SQPSettings,
 )
-from vampc.controllers.mpc.qp import HARD_FEASIBILITY_TOL, SoftQP, SoftQPResult
+from vampc.controllers.mpc.qp import DEADLINE_CLOCK, HARD_FEASIBILITY_TOL, SoftQP, SoftQPResult
 from vampc.errors import ControllerError
 
 if TYPE_CHECKING:
@@ -78,9 +78,10 @@ class SQPSolver:
         context: The controller's models and limits.
         programme: The programme (checked on its construction).
         settings: SQP settings (default :class:`~vampc.controllers.mpc.problem.SQPSettings`).
-        clock: The wall clock of the deadline (``settings.deadline_ms``) and of the reported
-            times, s (default ``time.perf_counter``; a test may pass a fake one to make a
-            deadline deterministic).
+        clock: The clock of the deadline (``settings.deadline_ms``), s (default
+            :data:`~vampc.controllers.mpc.qp.DEADLINE_CLOCK`, the thread's CPU time; a test may
+            pass a fake one to make a deadline deterministic). The reported times
+            (``solve_time_ms``) are wall time whatever the clock.
         **options: Overrides of ``settings`` fields (e.g. ``mode="sqp"``, ``max_iterations=5``).
 
     Raises:
@@ -96,7 +97,7 @@ class SQPSolver:
         programme: MPCProgramme,
         settings: SQPSettings | None = None,
         *,
-        clock: Callable[[], float] = time.perf_counter,
+        clock: Callable[[], float] = DEADLINE_CLOCK,
         **options: Any,
     ) -> None:
         settings = settings or SQPSettings()
@@ -186,10 +187,10 @@ class SQPSolver:
         Within ``settings.deadline_ms`` (module docstring): a solve cut short returns
         :meth:`_deadline_solution` with ``status="deadline"`` and ``deadline_hit`` set.
         """
+        start = time.perf_counter()
         clock = self.clock
-        start = clock()
         s = self.settings
-        deadline = None if s.deadline_ms is None else start + 1e-3 * s.deadline_ms
+        deadline = None if s.deadline_ms is None else clock() + 1e-3 * s.deadline_ms
         p = self.predictor
         p.set_stage(stage)
         u = self._initial_plan(initial_guess)
@@ -272,7 +273,7 @@ class SQPSolver:
             solution = self._linearised_solution(lin, stage, *final_qp)
         else:
             solution = self._solution(lin, stage, cost)
-        elapsed_ms = 1e3 * (clock() - start)
+        elapsed_ms = 1e3 * (time.perf_counter() - start)
         return replace(
             solution,
             status=status,
@@ -432,20 +433,21 @@ class SQPSolver:
         """The solution of a solve cut short by its deadline.
 
         The first of ``candidates`` (the SQP's current guess if a step was taken, the last
-        iterate of a QP cut short, the last QP solution; None: absent) that meets the hard rows
-        (:meth:`_hard_violation`), else ``warm_start`` (the initial plan, clipped to the box).
+        iterate of a QP cut short, the last QP solution; None: absent), clipped to the box,
+        that meets the hard rows (:meth:`_hard_violation`), else ``warm_start`` (the initial
+        plan, clipped to the box).
         The prediction is the guess's own if the plan is the guess of ``lin``, else linearised
         at it (as in RTI).
         """
         names = ("sqp_guess", "qp_iterate", "qp_solution")
         plan, name = warm_start, "warm_start"
         for candidate, candidate_name in zip(candidates, names, strict=True):
-            if (
-                candidate is not None
-                and np.all(np.isfinite(candidate))
-                and self._hard_violation(lin, candidate) <= HARD_FEASIBILITY_TOL
-            ):
-                plan, name = candidate, candidate_name
+            if candidate is None or not np.all(np.isfinite(candidate)):
+                continue
+            # Inside the box exactly (a QP iterate may leave it by ProxSuite's tolerance).
+            clipped = np.clip(candidate, self._box_lower, self._box_upper)
+            if self._hard_violation(lin, clipped) <= HARD_FEASIBILITY_TOL:
+                plan, name = clipped, candidate_name
                 break
         if np.array_equal(plan, lin.u_flat):
             solution = self._solution(lin, stage, cost)

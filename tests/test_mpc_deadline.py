@@ -1,0 +1,373 @@
+"""The MPC deadline (``sqp.deadline_ms``): bounded ProxSuite iterations, fallback plan, events.
+
+No timing is asserted: a solve is cut short deterministically with an injected clock (the
+``clock`` argument of :class:`~vampc.controllers.mpc.sqp.SQPSolver`) that is frozen (then the
+preset iteration times alone set ProxSuite's caps) or advances by a fixed step at every reading.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from paper_case import DIRECTION, Q_START, paper_context, paper_features
+
+from vampc.controllers.base import ControllerContext, Observation, parse_params
+from vampc.controllers.mpc.controller import MPCControllerParams, ProposedMPC
+from vampc.controllers.mpc.problem import MPCProgramme, MPCStage, SQPSettings
+from vampc.controllers.mpc.qp import (
+    DEADLINE_CLOCK,
+    HARD_FEASIBILITY_TOL,
+    ProxQPSolver,
+    QPProblem,
+    SoftQP,
+)
+from vampc.controllers.mpc.sqp import SQPSolver
+from vampc.errors import ConfigError
+from vampc.model.robot import RobotModel
+from vampc.scenario.load import load_scenario
+from vampc.sim.loop import build_controller, simulate
+
+PROGRAMME = MPCProgramme(torque_margin_Nm=0.0)
+PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "two_link_paper.yaml"
+
+
+class FrozenClock:
+    """A clock that reads ``t`` until the test moves it, s."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class StepClock:
+    """A clock that advances by ``step_s`` at every reading, s."""
+
+    def __init__(self, step_s: float) -> None:
+        self.t = 0.0
+        self.step_s = step_s
+        self.readings = 0
+
+    def __call__(self) -> float:
+        self.t += self.step_s
+        self.readings += 1
+        return self.t
+
+
+@pytest.fixture(scope="module")
+def ctx(two_link: RobotModel) -> ControllerContext:
+    return paper_context(two_link, paper_features(two_link))
+
+
+@pytest.fixture(scope="module")
+def elastic_ctx(two_link: RobotModel) -> ControllerContext:
+    """An image bound of 300 px that cannot be met at step 1: the elastic stage is needed."""
+    return paper_context(
+        two_link, paper_features(two_link), image_upper_px=np.array([1280.0, 300.0])
+    )
+
+
+def make_stage(ctx: ControllerContext, q0=Q_START) -> MPCStage:
+    return MPCStage(
+        t_s=0.0,
+        q0=np.asarray(q0, dtype=float),
+        dq0=np.zeros(2),
+        features_px=ctx.features.features(q0),
+        force_world_N=np.zeros(3),
+        force_direction_world=DIRECTION,
+        reference_features_px=np.tile(ctx.desired_features_at(0.0), (6, 1)),
+        force_upper_N=np.full(6, 0.5),
+    )
+
+
+def preset(solver: ProxQPSolver, outer_ms: float, inner_ms: float | None = None) -> None:
+    """Set a ProxSuite solver's measured iteration times, ms."""
+    solver.outer_iteration_time_ms = outer_ms
+    solver.iteration_time_ms = outer_ms if inner_ms is None else inner_ms
+
+
+def hard_violation(solver: SQPSolver, stage: MPCStage, u: np.ndarray) -> float:
+    """Exact violation of the box and the hard rows (the first step's torque rows) by ``u``."""
+    return solver.evaluate(stage, u).max_hard_violation
+
+
+# -- the ProxSuite solver: caps from the time left and the measured time per iteration -------
+
+
+def small_qp() -> QPProblem:
+    """min 1/2 |x - (3, -2)|^2 s.t. x_0 + x_1 <= 0.5, |x| <= 10."""
+    p = QPProblem.zeros(2, 1)
+    p.H[:] = np.eye(2)
+    p.g[:] = (-3.0, 2.0)
+    p.C[:] = 1.0
+    p.u[:] = 0.5
+    p.l_box[:], p.u_box[:] = -10.0, 10.0
+    return p
+
+
+def test_the_iteration_estimate_sets_max_iter() -> None:
+    clock = FrozenClock()
+    solver = ProxQPSolver(2, 1, max_iterations=1000, clock=clock)
+    # Nothing measured: the configured caps (and the time check: none when the time is up).
+    assert solver.iteration_caps(1.0) == (1000, solver.max_inner_iterations)
+    assert solver.iteration_caps(0.0) == (0, 0)
+    preset(solver, outer_ms=0.5, inner_ms=0.125)
+    assert solver.iteration_caps(10.0) == (20, 80)
+    assert solver.iteration_caps(0.375) == (0, 3)
+    assert solver.iteration_caps(1e6) == (1000, solver.max_inner_iterations)  # never above
+    res = solver.solve(small_qp(), deadline_s=10e-3)  # 10 ms left on the frozen clock
+    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (20, 80)
+    assert res.solved and not res.deadline_hit
+    # Without a deadline: the configured caps again.
+    solver.solve(small_qp())
+    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (
+        1000,
+        solver.max_inner_iterations,
+    )
+
+
+def test_not_one_iteration_left_does_not_run_proxsuite() -> None:
+    solver = ProxQPSolver(2, 1, clock=FrozenClock())
+    preset(solver, outer_ms=1.0)
+    x0 = np.array([0.25, -0.5])
+    res = solver.solve(small_qp(), x0, deadline_s=0.5e-3)  # 0.5 ms left, 1 ms per iteration
+    assert res.status == "deadline" and res.deadline_hit and res.iterations == 0
+    np.testing.assert_array_equal(res.x, x0)
+    assert solver.n_solves == 0
+
+
+def test_the_iteration_times_are_measured_on_the_clock() -> None:
+    clock = StepClock(1e-3)  # every reading 1 ms later: the solve itself takes 1 ms
+    solver = ProxQPSolver(2, 1, clock=clock)
+    assert solver.iteration_time_ms is None
+    res = solver.solve(small_qp(), deadline_s=1.0)
+    info = solver.qp.results.info
+    assert res.iterations == info.iter > 0
+    assert solver.iteration_time_ms == pytest.approx(1.0 / info.iter)
+    if info.iter_ext > 0:
+        assert solver.outer_iteration_time_ms == pytest.approx(1.0 / info.iter_ext)
+    first = solver.iteration_time_ms
+    solver.solve(small_qp(), np.array([5.0, 5.0]), deadline_s=clock.t + 1.0)
+    measured = 1.0 / solver.qp.results.info.iter
+    assert solver.iteration_time_ms == pytest.approx(first + 0.25 * (measured - first))
+
+
+def test_the_default_clock_is_the_threads_cpu_time() -> None:
+    import time
+
+    assert DEADLINE_CLOCK is time.thread_time
+    assert ProxQPSolver(2, 1).clock is DEADLINE_CLOCK
+
+
+# -- SoftQP: the elastic stage under a deadline ----------------------------------------------
+
+
+def conflicting_soft_qp(clock) -> SoftQP:
+    """min (u - 3)^2 s.t. u <= 1 (soft, rho = 2 < 4: the elastic stage is needed), |u| <= 10."""
+    qp = SoftQP(1, np.array([True]), slack_penalty=2.0, clock=clock)
+    qp.H[:], qp.g[:], qp.G[:], qp.upper[:] = 2.0, -6.0, 1.0, 1.0
+    qp.box_lower[:], qp.box_upper[:] = -10.0, 10.0
+    return qp
+
+
+def test_the_elastic_stage_does_not_start_after_the_deadline() -> None:
+    clock = FrozenClock()
+    qp = conflicting_soft_qp(clock)
+    assert qp.solve(deadline_s=1.0).elastic  # time left: the elastic solution
+    n_elastic = qp.elastic_solver.n_solves
+
+    class Late(FrozenClock):
+        # the deadline passes during the hard stage (at its third reading)
+        def __call__(self) -> float:
+            self.t += 0.5
+            return self.t
+
+    late = Late()
+    qp = conflicting_soft_qp(late)
+    res = qp.solve(deadline_s=1.2)
+    assert res.deadline_hit and res.status == "deadline" and not res.elastic
+    assert qp.elastic_solver.n_solves == 0 and n_elastic == 1
+
+
+def test_a_truncated_elastic_stage_reports_the_deadline() -> None:
+    qp = conflicting_soft_qp(FrozenClock())
+    preset(qp.elastic_solver, outer_ms=1.0)
+    res = qp.solve(force_elastic=True, deadline_s=1.5e-3)  # one outer iteration, then cut
+    assert qp.elastic_solver.qp.settings.max_iter == 1
+    assert res.deadline_hit and res.elastic and res.status == "deadline"
+    assert np.all(res.row_slack >= 0.0)
+
+
+def test_the_elastic_prior_comes_from_the_hard_stage() -> None:
+    qp = conflicting_soft_qp(StepClock(1e-3))
+    assert qp.elastic_solver.iteration_time_ms is None
+    qp.solve(deadline_s=1.0)
+    assert qp.hard_solver.iteration_time_ms is not None
+    assert qp.elastic_solver.iteration_time_ms is not None  # measured after the prior
+
+
+# -- the SQP: truncation, the fallback plan, a generous budget -------------------------------
+
+
+def test_a_truncated_qp_returns_its_iterate_when_it_meets_the_hard_rows(
+    ctx: ControllerContext,
+) -> None:
+    stage = make_stage(ctx)
+    for mode in ("rti", "sqp"):
+        solver = SQPSolver(ctx, PROGRAMME, mode=mode, clock=FrozenClock())
+        # 5 ms on a frozen clock at 0.8 ms per iteration: 6 outer, 6 inner iterations.
+        preset(solver.qp.hard_solver, outer_ms=0.8)
+        sol = solver.solve(stage)
+        assert solver.qp.hard_solver.qp.settings.max_iter == 6
+        assert sol.status == "deadline" and sol.deadline_hit and not sol.converged
+        assert sol.deadline_plan == "qp_iterate"
+        assert np.all(np.abs(sol.u) <= 5.0)  # the acceleration box
+        assert hard_violation(solver, stage, sol.u) <= HARD_FEASIBILITY_TOL  # torque rows
+        assert np.any(sol.u != 0.0)  # not the warm start
+
+
+def test_else_the_warm_start_clipped_to_the_box(ctx: ControllerContext) -> None:
+    stage = make_stage(ctx)
+    solver = SQPSolver(ctx, PROGRAMME, clock=FrozenClock())
+    preset(solver.qp.hard_solver, outer_ms=1.0)  # 5 iterations: the iterate misses the rows
+    guess = np.full((5, 2), 7.0)  # outside the +-5 rad/s^2 box
+    sol = solver.solve(stage, guess)
+    assert sol.status == "deadline" and sol.deadline_plan == "warm_start"
+    np.testing.assert_array_equal(sol.u, np.full((5, 2), 5.0))
+
+
+def test_sqp_mode_returns_its_current_guess(ctx: ControllerContext) -> None:
+    stage = make_stage(ctx)
+    for deadline_ms, qps in ((3.5, 1), (4.5, 2)):
+        # 1 ms per reading: the deadline passes before the second QP (3.5 ms) or inside it
+        # (4.5 ms: not one iteration left, ProxSuite not run).
+        solver = SQPSolver(
+            ctx, PROGRAMME, mode="sqp", deadline_ms=deadline_ms, clock=StepClock(1e-3)
+        )
+        sol = solver.solve(stage)
+        assert sol.status == "deadline" and sol.deadline_plan == "sqp_guess"
+        assert sol.sqp_iterations == qps and len(solver.step_norms) == 1
+        assert hard_violation(solver, stage, sol.u) <= HARD_FEASIBILITY_TOL
+
+
+def test_a_truncated_elastic_stage_returns_a_hard_feasible_plan(
+    elastic_ctx: ControllerContext,
+) -> None:
+    stage = make_stage(elastic_ctx)
+    full = SQPSolver(elastic_ctx, PROGRAMME, deadline_ms=None).solve(stage)
+    assert full.active_slacks["image"] > 1.0  # the elastic stage's solution
+    guess = np.full((5, 2), 5.0)  # in the box, but the first step's torque rows miss by ~4 N m
+    probe = SQPSolver(elastic_ctx, PROGRAMME, deadline_ms=None)
+    assert hard_violation(probe, stage, guess) > 1.0
+    for outer_iterations in (1, 2, 4):
+        solver = SQPSolver(elastic_ctx, PROGRAMME, clock=FrozenClock())
+        per = 5.0 / outer_iterations
+        preset(solver.qp.elastic_solver, outer_ms=per, inner_ms=per / 4)
+        sol = solver.solve(stage, guess)
+        assert solver.qp.elastic_solver.n_solves == 1
+        assert solver.qp.elastic_solver.qp.settings.max_iter == outer_iterations
+        assert sol.status == "deadline" and sol.deadline_plan == "qp_iterate"
+        assert np.all(np.abs(sol.u) <= 5.0)
+        assert hard_violation(solver, stage, sol.u) <= HARD_FEASIBILITY_TOL
+
+
+def test_a_generous_budget_gives_the_plans_of_no_budget(
+    ctx: ControllerContext, elastic_ctx: ControllerContext
+) -> None:
+    for context in (ctx, elastic_ctx):
+        for mode in ("rti", "sqp"):
+            free = SQPSolver(context, PROGRAMME, mode=mode, deadline_ms=None)
+            budget = SQPSolver(context, PROGRAMME, mode=mode, deadline_ms=1e6)
+            guess = None
+            for q0 in (Q_START, Q_START + 0.01, Q_START + 0.02):
+                stage = make_stage(context, q0)
+                a, b = free.solve(stage, guess), budget.solve(stage, guess)
+                assert not b.deadline_hit and b.status == a.status
+                np.testing.assert_array_equal(b.u, a.u)
+                np.testing.assert_array_equal(b.torque_pred, a.torque_pred)
+                assert b.qp_iterations == a.qp_iterations
+                guess = a.u
+
+
+def test_a_generous_budget_gives_the_closed_loop_of_no_budget() -> None:
+    scenario = load_scenario(PAPER)
+    logs = []
+    for deadline_ms in (None, 1e6):
+        ctrl = build_controller(
+            scenario, params={"sqp": {"mode": "rti", "deadline_ms": deadline_ms}}
+        )
+        logs.append(simulate(scenario, ctrl, duration_s=0.8))  # into contact at ~0.69 s
+    np.testing.assert_array_equal(logs[0].q, logs[1].q)
+    np.testing.assert_array_equal(logs[0].tau_cmd_Nm, logs[1].tau_cmd_Nm)
+
+
+# -- the controller's event and the parameter ------------------------------------------------
+
+
+def observe(ctx: ControllerContext, t: float) -> Observation:
+    return Observation(
+        t_s=t,
+        q=Q_START.copy(),
+        dq=np.zeros(2),
+        features_px=ctx.features.features(Q_START),
+        camera_time_s=t,
+        new_camera_frame=True,
+        force_world_N=np.zeros(3),
+        desired_features_px=ctx.desired_features_at(t),
+        desired_position_world=np.array([1.5, 0.4, 0.0]),
+        force_command_N=ctx.force_command.magnitude_N(t),
+        force_direction_world=DIRECTION,
+        phase="approach",
+    )
+
+
+def test_the_controller_reports_a_deadline_event(ctx: ControllerContext) -> None:
+    # 1e-9 ms: over before the first QP (the linearisation alone takes longer).
+    ctrl = ProposedMPC(ctx, MPCControllerParams(sqp=SQPSettings(deadline_ms=1e-9)))
+    out = ctrl.step(observe(ctx, 0.0))
+    event = out.info["events"]
+    assert event["kind"] == "mpc" and event["status"] == "deadline"
+    assert event["deadline_plan"] == "warm_start" and event["solve_ms"] > 0.0
+    assert ctrl.solution is not None and ctrl.solution.deadline_hit
+    # The default budget on an easy step: no event.
+    ctrl = ProposedMPC(ctx, MPCControllerParams(sqp=SQPSettings(deadline_ms=1e6)))
+    out = ctrl.step(observe(ctx, 0.0))
+    assert ctrl.solution is not None and not ctrl.solution.deadline_hit
+    assert "deadline_plan" not in out.info.get("events", {})
+
+
+def test_a_run_with_a_tiny_budget_completes_and_logs_deadline_events() -> None:
+    scenario = load_scenario(PAPER)
+    ctrl = build_controller(scenario, params={"sqp": {"deadline_ms": 1e-9}})
+    log = simulate(scenario, ctrl, duration_s=0.2)
+    deadline = [e for e in log.events if e.get("kind") == "mpc" and e["status"] == "deadline"]
+    assert len(deadline) == 11  # every MPC call, 0 .. 0.2 s at 50 Hz
+    assert np.all(np.isfinite(log.q))
+
+
+def test_the_parameter_is_parsed_and_checked() -> None:
+    assert SQPSettings().deadline_ms == 5.0
+    where = "controller.params.proposed"
+    parsed = parse_params(MPCControllerParams, {"sqp": {"deadline_ms": 2}}, where=where)
+    assert parsed.sqp.deadline_ms == 2.0
+    off = parse_params(MPCControllerParams, {"sqp": {"deadline_ms": None}}, where=where)
+    assert off.sqp.deadline_ms is None
+    for bad in (-1.0, 0.0, "5 ms", True, float("inf")):
+        with pytest.raises(ConfigError, match=r"sqp\.deadline_ms") as info:
+            parse_params(MPCControllerParams, {"sqp": {"deadline_ms": bad}}, where=where)
+        assert info.value.key == f"{where}.sqp.deadline_ms"
+    assert replace(SQPSettings(), deadline_ms=None).deadline_ms is None
+
+
+def test_a_bad_value_in_a_scenario_names_the_key(write_scenario) -> None:
+    path = write_scenario({"controller.params.proposed.sqp.deadline_ms": -5})
+    scenario = load_scenario(path)
+    with pytest.raises(ConfigError, match=r"controller\.params\.proposed\.sqp\.deadline_ms"):
+        build_controller(scenario)
+    tiny = load_scenario(write_scenario({"controller.params.proposed.sqp.deadline_ms": 0.05}))
+    ctrl = build_controller(tiny)
+    assert isinstance(ctrl, ProposedMPC) and ctrl.params.sqp.deadline_ms == 0.05
