@@ -432,37 +432,46 @@ class SQPSolver:
     ) -> MPCSolution:
         """The solution of a solve cut short by its deadline.
 
-        The first of ``candidates`` (the SQP's current guess if a step was taken, the last
-        iterate of a QP cut short, the last QP solution; None: absent), clipped to the box,
-        that meets the hard rows (:meth:`_hard_violation`), else ``warm_start`` (the initial
-        plan, clipped to the box).
-        The prediction is the guess's own if the plan is the guess of ``lin``, else linearised
-        at it (as in RTI).
+        Of ``candidates`` (the SQP's current guess if a step was taken, the last iterate of a
+        QP cut short, the last QP solution; None: absent) and ``warm_start`` (the initial plan),
+        each clipped to the box, the one of lowest model merit (:meth:`_model_merit`) among
+        those that meet the hard rows (:meth:`_hard_violation`); ``warm_start`` if none does.
+        A truncated QP's iterate can meet the hard rows and still be far from the soft ones
+        (large slacks): the merit keeps the warm start then. The prediction is the guess's own
+        if the plan is the guess of ``lin``, else linearised at it (as in RTI).
         """
-        names = ("sqp_guess", "qp_iterate", "qp_solution")
-        plan, name = warm_start, "warm_start"
-        for candidate, candidate_name in zip(candidates, names, strict=True):
+        names = ("sqp_guess", "qp_iterate", "qp_solution", "warm_start")
+        plan, name, best = warm_start, "warm_start", np.inf
+        for candidate, candidate_name in zip((*candidates, warm_start), names, strict=True):
             if candidate is None or not np.all(np.isfinite(candidate)):
                 continue
             # Inside the box exactly (a QP iterate may leave it by ProxSuite's tolerance).
             clipped = np.clip(candidate, self._box_lower, self._box_upper)
-            if self._hard_violation(lin, clipped) <= HARD_FEASIBILITY_TOL:
-                plan, name = clipped, candidate_name
-                break
+            if self._hard_violation(lin, clipped) > HARD_FEASIBILITY_TOL:
+                continue
+            merit = self._model_merit(lin, stage, clipped)
+            if merit < best:
+                plan, name, best = clipped, candidate_name, merit
         if np.array_equal(plan, lin.u_flat):
             solution = self._solution(lin, stage, cost)
         else:
             step = plan - lin.u_flat
-            values = self._row_values + self.qp.G @ step
-            row_slack = np.where(
-                self._soft, row_violation(values, self._row_lower, self._row_upper), 0.0
-            )
             res = SoftQPResult(
-                u=plan, row_slack=row_slack, elastic=False, status="deadline", iterations=0,
-                solve_time_ms=0.0,
+                u=plan, row_slack=self._soft_violation(lin, plan), elastic=False,
+                status="deadline", iterations=0, solve_time_ms=0.0,
             )  # fmt: skip
             solution = self._linearised_solution(lin, stage, res, step)
         return replace(solution, deadline_plan=name)
+
+    def _soft_violation(self, lin: Linearisation, plan: FloatArray) -> FloatArray:
+        """Violation of each soft row by ``plan`` (0 on the hard rows), linearised at ``lin``."""
+        values = self._row_values + self.qp.G @ (plan - lin.u_flat)
+        return np.where(self._soft, row_violation(values, self._row_lower, self._row_upper), 0.0)
+
+    def _model_merit(self, lin: Linearisation, stage: MPCStage, plan: FloatArray) -> float:
+        """The QP model of the L1 merit at ``plan``: Gauss-Newton cost + rho * soft violations."""
+        soft = float(self._soft_violation(lin, plan).sum())
+        return self._model_cost(lin, stage, plan) + self.programme.slack_penalty * soft
 
     def _hard_violation(self, lin: Linearisation, plan: FloatArray) -> float:
         """Largest violation of the box and the hard rows by ``plan``, linearised at ``lin``.
