@@ -305,9 +305,7 @@ def _check_counts(**options: int | None) -> None:
 
 def _deadline_ms(ctrl: MPCController) -> tuple[float, str]:
     """The per-step budget the steps are checked against, ms, and where it comes from."""
-    # TODO(merge): read ctrl.params.sqp.deadline_ms directly once SQPSettings.deadline_ms is on
-    # main (issue 10, item 1); until then its announced default, 5 ms.
-    budget = getattr(ctrl.params.sqp, "deadline_ms", 5.0)
+    budget = ctrl.params.sqp.deadline_ms
     if budget is None:
         return 1e3 / ctrl.params.rate_Hz, "MPC period (sqp.deadline_ms is null)"
     return float(budget), "sqp.deadline_ms"

@@ -25,6 +25,10 @@ The SQP (:class:`SQPSolver`, ``solver: proxsuite``):
   :class:`~vampc.controllers.mpc.problem.SQPSettings`): exactly one QP per call, full step, the
   linearised prediction as above; its lean path :meth:`SQPSolver._solve_rti` computes no exact
   cost, violations or merit (nothing in the step uses them).
+- Deadline (``SQPSettings.deadline_ms``, docs/mpc.md "Deadline"): the time is checked before
+  every QP and between backtracks, each QP's ProxSuite iterations are capped by the time left
+  (:class:`~vampc.controllers.mpc.qp.SoftQP`); a solve cut short returns the best plan it has
+  that meets the hard rows (:meth:`SQPSolver._deadline_solution`) with ``status="deadline"``.
 
 A fixed point of the SQP is a KKT point of the programme whatever the (positive definite) Hessian
 approximation, so the SQP converges to the same optimum as the IPOPT reference (checked in
@@ -34,6 +38,7 @@ tests/test_mpc_sqp.py with SciPy's SLSQP on the same programme).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import fields, replace
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -49,15 +54,21 @@ from vampc.controllers.mpc.problem import (
     MPCStage,
     SQPSettings,
 )
-from vampc.controllers.mpc.qp import SoftQP
+from vampc.controllers.mpc.qp import DEADLINE_CLOCK, HARD_FEASIBILITY_TOL, SoftQP, SoftQPResult
 from vampc.errors import ControllerError
 
 if TYPE_CHECKING:
     from vampc.controllers.base import ControllerContext
 
-__all__ = ["SQPSolver"]
+__all__ = ["DEADLINE_CLOCKS", "SQPSolver"]
 
 FloatArray = NDArray[np.float64]
+
+#: The clocks ``SQPSettings.deadline_clock`` names, s.
+DEADLINE_CLOCKS: dict[str, Callable[[], float]] = {
+    "thread_cpu": DEADLINE_CLOCK,
+    "wall": time.perf_counter,
+}
 
 
 class SQPSolver:
@@ -74,6 +85,10 @@ class SQPSolver:
         context: The controller's models and limits.
         programme: The programme (checked on its construction).
         settings: SQP settings (default :class:`~vampc.controllers.mpc.problem.SQPSettings`).
+        clock: The clock of the deadline (``settings.deadline_ms``), s, or None (default) for
+            the one ``settings.deadline_clock`` names (:data:`DEADLINE_CLOCKS`; a test may pass
+            a fake one to make a deadline deterministic). The reported times
+            (``solve_time_ms``) are wall time whatever the clock.
         **options: Overrides of ``settings`` fields (e.g. ``mode="sqp"``, ``max_iterations=5``).
 
     Raises:
@@ -88,6 +103,8 @@ class SQPSolver:
         context: ControllerContext,
         programme: MPCProgramme,
         settings: SQPSettings | None = None,
+        *,
+        clock: Callable[[], float] | None = None,
         **options: Any,
     ) -> None:
         settings = settings or SQPSettings()
@@ -98,6 +115,8 @@ class SQPSolver:
                 f"unknown SQP option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
             )
         self.settings = replace(settings, **options) if options else settings
+        if clock is None:
+            clock = DEADLINE_CLOCKS[self.settings.deadline_clock]
         self.mode: Literal["sqp", "rti"] = self.settings.mode
         self.context = context
         self.programme = programme
@@ -130,7 +149,9 @@ class SQPSolver:
             programme.slack_penalty * self._scale,
             eps_abs=self.settings.qp_eps_abs,
             max_iterations=self.settings.qp_max_iterations,
+            clock=clock,
         )
+        self.clock = clock
         self.qp.box_lower[:] = self._box_lower
         self.qp.box_upper[:] = self._box_upper
         self._lin = p.allocate()
@@ -145,6 +166,7 @@ class SQPSolver:
             c.bind(self.qp.G[sl], self._row_values[sl], self._row_lower[sl], self._row_upper[sl])
         self._row_families = [c for c in self.constraints if c.n_rows]
         self._soft = soft
+        self._hard_rows = np.flatnonzero(~soft)
         self._soft_rows_by_family = [
             (c.family, np.flatnonzero(c.rows.soft) + sl.start)
             for c, sl in zip(self.constraints, self._slices, strict=True)
@@ -176,14 +198,21 @@ class SQPSolver:
         return [c.family for c in self.constraints]
 
     def solve(self, stage: MPCStage, initial_guess: FloatArray | None = None) -> MPCSolution:
-        """Solve the programme for one MPC call (see :class:`MPCSolver`; stage not checked)."""
+        """Solve the programme for one MPC call (see :class:`MPCSolver`; stage not checked).
+
+        Within ``settings.deadline_ms`` (module docstring): a solve cut short returns
+        :meth:`_deadline_solution` with ``status="deadline"`` and ``deadline_hit`` set.
+        """
         start = time.perf_counter()
+        clock = self.clock
+        s = self.settings
+        deadline = None if s.deadline_ms is None else clock() + 1e-3 * s.deadline_ms
         if self.mode == "rti":
-            return self._solve_rti(stage, initial_guess, start)
+            return self._solve_rti(stage, initial_guess, start, deadline)
         p = self.predictor
         p.set_stage(stage)
         u = self._initial_plan(initial_guess)
-        s = self.settings
+        u_start = u.copy()
         lin = p.linearise(u, self._lin)
         self._tol_rows[:] = 0.0
         self._tol_box[:] = 0.0
@@ -194,12 +223,23 @@ class SQPSolver:
         converged = False
         status = "max_iterations"
         final_qp = None
+        deadline_hit = False
+        truncated: FloatArray | None = None  # the last iterate of a QP cut short
+        last_qp: FloatArray | None = None  # the last QP solution (mode sqp)
         self.step_norms = []
-        for iterations in range(1, s.max_iterations + 1):  # noqa: B007
+        for iterations in range(1, s.max_iterations + 1):
+            if deadline is not None and clock() >= deadline:
+                deadline_hit = True
+                iterations -= 1
+                break
             self._build_qp(lin, stage)
-            res = self.qp.solve(initial_u=lin.u_flat)
+            res = self.qp.solve(initial_u=lin.u_flat, deadline_s=deadline)
             qp_iterations += res.iterations
             qp_time_ms += res.solve_time_ms
+            if res.deadline_hit:
+                deadline_hit = True
+                truncated = res.u
+                break
             step = res.u - u
             step_norm = float(np.max(np.abs(step), initial=0.0))
             if step_norm < s.step_tolerance_rad_s2:
@@ -210,6 +250,7 @@ class SQPSolver:
                 converged = True
                 status = "converged"
                 break
+            last_qp = res.u
             model = self._model_cost(lin, stage, res.u) + self.programme.slack_penalty * float(
                 res.row_slack.sum()
             )
@@ -227,6 +268,7 @@ class SQPSolver:
                     not s.line_search
                     or trial_merit <= merit + s.armijo * alpha * predicted
                     or backtrack == s.max_backtracks
+                    or (deadline is not None and clock() >= deadline)
                 ):
                     break
                 alpha *= 0.5
@@ -239,7 +281,13 @@ class SQPSolver:
                 converged = True
                 status = "converged"
                 break
-        if final_qp is not None:
+        if deadline_hit:
+            guess = u if self.step_norms else None
+            solution = self._deadline_solution(
+                lin, stage, cost, (guess, truncated, last_qp), u_start
+            )
+            status = "deadline"
+        elif final_qp is not None:
             solution = self._linearised_solution(lin, stage, *final_qp)
         else:
             solution = self._solution(lin, stage, cost)
@@ -252,6 +300,7 @@ class SQPSolver:
             qp_iterations=qp_iterations,
             solve_time_ms=elapsed_ms,
             qp_solve_time_ms=qp_time_ms,
+            deadline_hit=deadline_hit,
         )
 
     def evaluate(self, stage: MPCStage, u: FloatArray) -> MPCEvaluation:
@@ -294,7 +343,11 @@ class SQPSolver:
     # ------------------------------------------------------------------ internals
 
     def _solve_rti(
-        self, stage: MPCStage, initial_guess: FloatArray | None, start: float
+        self,
+        stage: MPCStage,
+        initial_guess: FloatArray | None,
+        start: float,
+        deadline: float | None,
     ) -> MPCSolution:
         """The real-time iteration: one linearisation, one QP, the full step (mode ``rti``).
 
@@ -308,14 +361,32 @@ class SQPSolver:
             stage: The data of this call (not checked).
             initial_guess: The warm start, shape (N_c, n), or None.
             start: ``time.perf_counter()`` at the call, s.
+            deadline: The time (on :attr:`clock`) by which the step must return, or None.
         """
         p = self.predictor
         p.set_stage(stage)
         u = self._initial_plan(initial_guess)
         lin = p.linearise(u, self._lin)
         self._rows(lin, stage)
-        self._build_qp(lin, stage)
-        res = self.qp.solve(initial_u=lin.u_flat)
+        res: SoftQPResult | None = None
+        if deadline is None or self.clock() < deadline:
+            self._build_qp(lin, stage)
+            res = self.qp.solve(initial_u=lin.u_flat, deadline_s=deadline)
+        if res is None or res.deadline_hit:
+            # Cut short (docs/mpc.md "Deadline"): the best plan that meets the hard rows.
+            solution = self._deadline_solution(
+                lin, stage, self._cost(lin, stage), (None, None if res is None else res.u, None), u
+            )
+            return replace(
+                solution,
+                status="deadline",
+                converged=False,
+                sqp_iterations=0 if res is None else 1,
+                qp_iterations=0 if res is None else res.iterations,
+                solve_time_ms=1e3 * (time.perf_counter() - start),
+                qp_solve_time_ms=0.0 if res is None else res.solve_time_ms,
+                deadline_hit=True,
+            )
         step = res.u - u
         self.step_norms = [float(np.max(np.abs(step), initial=0.0))]
         return self._linearised_solution(
@@ -428,6 +499,74 @@ class SQPSolver:
             shift = qp.G @ lin.u_flat - self._row_values
             np.add(self._row_lower, shift, out=qp.lower)
             np.add(self._row_upper, shift, out=qp.upper)
+
+    def _deadline_solution(
+        self,
+        lin: Linearisation,
+        stage: MPCStage,
+        cost: float,
+        candidates: tuple[FloatArray | None, FloatArray | None, FloatArray | None],
+        warm_start: FloatArray,
+    ) -> MPCSolution:
+        """The solution of a solve cut short by its deadline.
+
+        Of ``candidates`` (the SQP's current guess if a step was taken, the last iterate of a
+        QP cut short, the last QP solution; None: absent) and ``warm_start`` (the initial plan),
+        each clipped to the box, the one of lowest model merit (:meth:`_model_merit`) among
+        those that meet the hard rows (:meth:`_hard_violation`). A truncated QP's iterate can
+        meet the hard rows and still be far from the soft ones (large slacks): the merit keeps
+        the warm start then; the warm start is also the plan when no candidate meets the hard
+        rows (the torque generator then saturates at the limits, reported as ever). The
+        prediction is the guess's own if the plan is the guess of ``lin``, else linearised at
+        it (as in RTI).
+        """
+        names = ("sqp_guess", "qp_iterate", "qp_solution", "warm_start")
+        plan, name, best = warm_start, "warm_start", np.inf
+        for candidate, candidate_name in zip((*candidates, warm_start), names, strict=True):
+            if candidate is None or not np.all(np.isfinite(candidate)):
+                continue
+            # Inside the box exactly (a QP iterate may leave it by ProxSuite's tolerance).
+            clipped = np.clip(candidate, self._box_lower, self._box_upper)
+            if self._hard_violation(lin, clipped) > HARD_FEASIBILITY_TOL:
+                continue
+            merit = self._model_merit(lin, stage, clipped)
+            if merit < best:
+                plan, name, best = clipped, candidate_name, merit
+        if np.array_equal(plan, lin.u_flat):
+            solution = self._solution(lin, stage, cost)
+        else:
+            step = plan - lin.u_flat
+            res = SoftQPResult(
+                u=plan, row_slack=self._soft_violation(lin, plan), elastic=False,
+                status="deadline", iterations=0, solve_time_ms=0.0,
+            )  # fmt: skip
+            solution = self._linearised_solution(lin, stage, res, step)
+        return replace(solution, deadline_plan=name)
+
+    def _soft_violation(self, lin: Linearisation, plan: FloatArray) -> FloatArray:
+        """Violation of each soft row by ``plan`` (0 on the hard rows), linearised at ``lin``."""
+        values = self._row_values + self.qp.G @ (plan - lin.u_flat)
+        return np.where(self._soft, row_violation(values, self._row_lower, self._row_upper), 0.0)
+
+    def _model_merit(self, lin: Linearisation, stage: MPCStage, plan: FloatArray) -> float:
+        """The QP model of the L1 merit at ``plan``: Gauss-Newton cost + rho * soft violations."""
+        soft = float(self._soft_violation(lin, plan).sum())
+        return self._model_cost(lin, stage, plan) + self.programme.slack_penalty * soft
+
+    def _hard_violation(self, lin: Linearisation, plan: FloatArray) -> float:
+        """Largest violation of the box and the hard rows by ``plan``, linearised at ``lin``.
+
+        Row units (rad/s^2, N m, N); exact for the box and the first step's torque rows (linear
+        in U), first order for hard force rows. The rows of ``lin`` must be in the buffers
+        (:meth:`_merit`).
+        """
+        worst = float(np.max(row_violation(plan, self._box_lower, self._box_upper), initial=0.0))
+        h = self._hard_rows
+        if h.shape[0]:
+            values = self._row_values[h] + self.qp.G[h] @ (plan - lin.u_flat)
+            viol = row_violation(values, self._row_lower[h], self._row_upper[h])
+            worst = max(worst, float(np.max(viol, initial=0.0)))
+        return worst
 
     def _family_max(self, per_row: FloatArray) -> dict[str, float]:
         """Largest value of ``per_row`` over each family's soft rows."""
