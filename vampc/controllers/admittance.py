@@ -56,6 +56,7 @@ __all__ = [
     "admittance_drive",
     "admittance_matrices",
     "first_order_admittance_step",
+    "first_order_coefficients",
     "ifcl_virtual_force_N",
     "normal_force_N",
     "second_order_admittance_step",
@@ -254,16 +255,30 @@ def first_order_admittance_step(
     Returns:
         ``e_s`` after the step, px (a new array).
     """
+    phi, gain = first_order_coefficients(dt_s, params)
+    return _first_order_step(offset_px, drive, phi, gain)
+
+
+def first_order_coefficients(dt_s: float, params: AdmittanceParams) -> tuple[float, float]:
+    """``(phi, gain)`` of :func:`first_order_admittance_step` for a step ``dt_s`` (s).
+
+    ``phi = exp(-dt k_S / k_D)`` (dimensionless), ``gain = (1 - phi) / k_S`` (m/N; ``1 / k_S``
+    for ``k_D = 0``, ``dt / k_D`` for ``k_S = 0``).
+    """
     k_s, k_d = params.stiffness_N_per_m, params.damping_Ns_per_m
     if k_d == 0.0:
-        phi, gain = 0.0, 1.0 / k_s
-    elif k_s == 0.0:
-        phi, gain = 1.0, dt_s / k_d
-    else:
-        rate = k_s / k_d
-        phi = math.exp(-rate * dt_s)
-        gain = -math.expm1(-rate * dt_s) / k_s
-    return phi * offset_px + gain * drive
+        return 0.0, 1.0 / k_s
+    if k_s == 0.0:
+        return 1.0, dt_s / k_d
+    rate = k_s / k_d
+    return math.exp(-rate * dt_s), -math.expm1(-rate * dt_s) / k_s
+
+
+def _first_order_step(
+    offset_px: FloatArray, drive: FloatArray, phi: float, gain: float
+) -> FloatArray:
+    """``phi e + gain w`` (a new array; ``1 * e`` is ``e`` exactly, so it is not computed)."""
+    return (offset_px if phi == 1.0 else phi * offset_px) + gain * drive
 
 
 def second_order_admittance_step(
@@ -310,11 +325,15 @@ class VisualAdmittance:
         self.context = context
         self.params = params if params is not None else AdmittanceParams()
         self._dim = int(context.features.dim)
+        self._zero_drive = np.zeros(self._dim)
+        self._zero_drive.flags.writeable = False
+        self._coefficients: tuple[float, float, float] | None = None  # (dt_s, phi, gain)
         self.reset()
 
     def reset(self) -> None:
         """Zero the offset, its rate, the force-error integral and the derivative memory."""
         self._offset_px = np.zeros(self._dim)
+        self._offset_is_zero = True  # e_s = 0 exactly (then a zero drive keeps it so)
         self._offset_rate_px_s = np.zeros(self._dim)
         # The first-order step stores the previous offset; its rate is derived when needed.
         self._previous_offset_px: FloatArray | None = None
@@ -383,7 +402,7 @@ class VisualAdmittance:
 
         # Eq. 12-15: the drive w = J_s J^+ d F_v of the image-space admittance.
         if virtual == 0.0:
-            drive = np.zeros(self._dim)
+            drive = self._zero_drive
         else:
             # J_s J^+ varies with q only slowly: it is evaluated at each camera frame (50 Hz in
             # Section 5) and held in between, which keeps the 1 kHz update cheap.
@@ -398,7 +417,16 @@ class VisualAdmittance:
         if p.mass_kg == 0.0:
             # Eq. 16: exact zero-order-hold step of the first-order admittance.
             previous_offset = self._offset_px
-            self._offset_px = first_order_admittance_step(previous_offset, drive, dt_s, p)
+            if drive is self._zero_drive and self._offset_is_zero:
+                pass  # phi 0 + gain 0 = 0 exactly: the offset stays the zero array
+            else:
+                coefficients = self._coefficients
+                if coefficients is None or coefficients[0] != dt_s:
+                    coefficients = (dt_s, *first_order_coefficients(dt_s, p))
+                    self._coefficients = coefficients
+                _, phi, gain = coefficients
+                self._offset_px = _first_order_step(previous_offset, drive, phi, gain)
+                self._offset_is_zero = False
             self._previous_offset_px = previous_offset
             self._rate_dt_s = dt_s
         else:
@@ -406,5 +434,6 @@ class VisualAdmittance:
             self._offset_px, self._offset_rate_px_s = second_order_admittance_step(
                 self._offset_px, self._rate(), drive, dt_s, p
             )
+            self._offset_is_zero = False
             self._previous_offset_px = None
         return self._offset_px.copy()

@@ -46,6 +46,11 @@ class TorqueCommand:
     max_excess_Nm: float
 
 
+def _excess(tau_Nm: float, limit_Nm: float) -> float:
+    """``|tau| - limit`` of one joint, N m."""
+    return abs(tau_Nm) - limit_Nm
+
+
 class TorqueGenerator:
     """Computed torque of the planned acceleration (Section 5.2, Eq. 24 for T).
 
@@ -67,6 +72,7 @@ class TorqueGenerator:
         if limit.shape != (self.n,):
             raise ControllerError(f"torque_limit_Nm must have shape ({self.n},), got {limit.shape}")
         self.torque_limit_Nm = limit
+        self._limits = limit.tolist()  # Python floats for the 1 kHz saturation report
 
     def torque(
         self,
@@ -93,23 +99,29 @@ class TorqueGenerator:
         dq = np.asarray(dq, dtype=np.float64)
         u = np.asarray(acceleration_rad_s2, dtype=np.float64)
         shape = (self.n,)
-        if q.shape != shape or dq.shape != shape or u.shape != shape:
-            for name, value in (("q", q), ("dq", dq), ("acceleration_rad_s2", u)):
-                self._vector(value, name)
-        # One scalar test for NaN/inf in any input (this runs at 1 kHz).
-        if not math.isfinite(float(q.sum()) + float(dq.sum()) + float(u.sum())):
+        # This runs at 1 kHz: one shape test and one scalar test for NaN/inf in any input (a
+        # sum of Python floats is NaN or inf if any term is); the detailed checks only on failure.
+        if (
+            q.shape != shape
+            or dq.shape != shape
+            or u.shape != shape
+            or not math.isfinite(sum(q.tolist()) + sum(dq.tolist()) + sum(u.tolist()))
+        ):
             for name, value in (("q", q), ("dq", dq), ("acceleration_rad_s2", u)):
                 self._vector(value, name)
         f: FloatArray | None = None
         if force_world_N is not None:
             f = np.asarray(force_world_N, dtype=np.float64)
-            if f.shape != (3,) or not math.isfinite(float(f.sum())):
+            if f.shape != (3,):
                 raise ControllerError(f"force_world_N must be a finite 3-vector, got {f}")
-            if f[0] == 0.0 and f[1] == 0.0 and f[2] == 0.0:
+            fx, fy, fz = f.tolist()
+            if not math.isfinite(fx + fy + fz):
+                raise ControllerError(f"force_world_N must be a finite 3-vector, got {f}")
+            if fx == 0.0 and fy == 0.0 and fz == 0.0:
                 f = None  # J^T 0 = 0: skip the Jacobian
         # Eq. 24 solved for T: tau = M u + C dq + G + J^T F_meas (Eq. 1).
         tau = self.robot.inverse_dynamics_unchecked(q, dq, u, f)
-        excess = float((np.abs(tau) - self.torque_limit_Nm).max())
+        excess = max(map(_excess, tau.tolist(), self._limits))
         return TorqueCommand(torque_Nm=tau, saturates=excess > 0.0, max_excess_Nm=excess)
 
     def _vector(self, value: ArrayLike, name: str) -> FloatArray:

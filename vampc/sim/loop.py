@@ -267,6 +267,7 @@ def _simulate(
     )
     camera, force_sensor = _build_sensors(scenario, plant_features)
     tau_max = np.asarray(plant_robot.limits.torque_limit_Nm, dtype=float)
+    tau_min = -tau_max
     log = _empty_log(scenario, controller.name, duration, tau_max)
     direction = log.force_direction_world
     desired_features, desired_position = log.desired_features_px, log.desired_position_world
@@ -303,7 +304,7 @@ def _simulate(
                 features_px=camera.features_px,
                 camera_time_s=camera.frame_time_s,
                 new_camera_frame=new_frame,
-                force_world_N=np.array(f_meas, dtype=float),
+                force_world_N=f_meas,  # read-only, a new array per sample
                 desired_features_px=desired_features[i],
                 desired_position_world=desired_position[i],
                 force_command_N=force_command[i],
@@ -315,17 +316,20 @@ def _simulate(
                 force_time_s=force_sensor.last_sample_time_s,
             )
             tau_cmd, s_ref = _control(supervisor, obs, plant.n, log)
-        # -- actuator saturation (the only clipping in the loop, and it is logged) --
-        tau = np.minimum(np.maximum(tau_cmd, -tau_max), tau_max)
+        # -- actuator saturation (the only clipping in the loop, and it is logged), written
+        # straight into the log row: tau = min(max(tau_cmd, -tau_max), tau_max) --
+        tau = log.tau_Nm[i]
+        np.minimum(np.maximum(tau_cmd, tau_min, out=tau), tau_max, out=tau)
         # -- log row: the state at t, the torque applied over [t, t + dt) --
-        _log_row(log, i, state, tau, tau_cmd, f_meas, camera.features_px, s_ref)
+        _log_row(log, i, state, tau_cmd, f_meas, camera.features_px, s_ref)
         rotation_tool[i] = state.tool_rotation_world
         run.rows = i + 1
         if on_step is not None:
             on_step(t, state.q)
         # -- plant step: forward dynamics with the contact force (Eq. 1), semi-implicit Euler --
         state = plant.step(tau, dt)
-        if not math.isfinite(float(state.q.sum()) + float(state.dq.sum())):  # NaN or inf
+        # NaN or inf anywhere (a sum of Python floats: cheaper than NumPy on a few joints)
+        if not math.isfinite(sum(state.q.tolist()) + sum(state.dq.tolist())):
             raise SimulationError("the state became non-finite (diverged)", time_s=t)
         if bar is not None and i % 100 == 0:
             elapsed = time.perf_counter() - wall0
@@ -504,7 +508,7 @@ def _control(
     """
     out = controller.step(obs)
     tau_cmd = np.asarray(out.torque_Nm, dtype=float)
-    if tau_cmd.shape != (n,) or not math.isfinite(float(tau_cmd.sum())):
+    if tau_cmd.shape != (n,) or not math.isfinite(sum(tau_cmd.tolist())):
         raise SimulationError(
             f"controller '{controller.name}' returned a non-finite or wrong-shape torque "
             f"{tau_cmd!r}; expected {n} finite values",
@@ -522,16 +526,15 @@ def _log_row(
     log: Log,
     i: int,
     state: PlantState,
-    tau: FloatArray,
     tau_cmd: FloatArray,
     f_meas: FloatArray,
     s_meas: FloatArray,
     s_ref: FloatArray | None,
 ) -> None:
-    """Row i of the log: the state at t_i and what was measured and applied there."""
+    """Row i of the log: the state at t_i and what was measured and commanded there (the
+    applied torque ``log.tau_Nm[i]`` is written by the saturation step)."""
     log.q[i] = state.q
     log.dq[i] = state.dq
-    log.tau_Nm[i] = tau
     log.tau_cmd_Nm[i] = tau_cmd
     log.force_world_N[i] = state.contact_force_world_N
     log.force_measured_N[i] = f_meas

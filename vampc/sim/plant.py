@@ -121,7 +121,9 @@ class PinocchioPlant(Plant):
         self.n = int(robot.n)
         self._free_space = environment.is_empty
         self._zero3 = np.zeros(3)
+        self._zero3.flags.writeable = False
         self._state: PlantState | None = None
+        self._contact_force: FloatArray | None = None  # the state's force, None when zero
 
     @property
     def state(self) -> PlantState:
@@ -140,9 +142,9 @@ class PinocchioPlant(Plant):
         if state is None:
             raise SimulationError("PinocchioPlant: call reset() before step()")
         q, dq = state.q, state.dq
-        # Eq. 1 with the contact force of the current state (no Jacobian term in free space).
-        f_ee = None if self._free_space else state.contact_force_world_N
-        ddq = self.robot.forward_dynamics_unchecked(q, dq, tau_Nm, f_ee)
+        # Eq. 1 with the contact force of the current state (no Jacobian term without a force:
+        # J^T 0 = 0).
+        ddq = self.robot.forward_dynamics_unchecked(q, dq, tau_Nm, self._contact_force)
         # Semi-implicit (symplectic) Euler.
         dq = dq + dt_s * ddq
         q = q + dt_s * dq
@@ -153,9 +155,10 @@ class PinocchioPlant(Plant):
         """Tool pose and contact force at ``(q, dq)`` (one kinematics pass)."""
         rotation, position, velocity = self.robot.ee_pose_velocity_unchecked(q, dq)
         if self._free_space:
-            force = self._zero3
+            force, self._contact_force = self._zero3, None
         else:
             force = self.environment.force_on_environment(position, velocity)
+            self._contact_force = force if force.any() else None
         return PlantState(q, dq, position, rotation, force)
 
     def _initial(self, value: ArrayLike, name: str) -> FloatArray:
