@@ -145,9 +145,14 @@ class PinocchioPlant(Plant):
         # Eq. 1 with the contact force of the current state (no Jacobian term without a force:
         # J^T 0 = 0).
         ddq = self.robot.forward_dynamics_unchecked(q, dq, tau_Nm, self._contact_force)
-        # Semi-implicit (symplectic) Euler.
-        dq = dq + dt_s * ddq
-        q = q + dt_s * dq
+        # Semi-implicit (symplectic) Euler, dq <- dq + dt ddq, q <- q + dt dq, in place on the
+        # fresh arrays of this step (the previous state's arrays are never modified).
+        ddq *= dt_s
+        ddq += dq
+        dq = ddq
+        step = dt_s * dq
+        step += q
+        q = step
         self._state = self._observe(q, dq)
         return self._state
 
@@ -158,7 +163,8 @@ class PinocchioPlant(Plant):
             force, self._contact_force = self._zero3, None
         else:
             force = self.environment.force_on_environment(position, velocity)
-            self._contact_force = force if force.any() else None
+            fx, fy, fz = force.tolist()  # cheaper than force.any() on three values
+            self._contact_force = force if fx != 0.0 or fy != 0.0 or fz != 0.0 else None
         return PlantState(q, dq, position, rotation, force)
 
     def _initial(self, value: ArrayLike, name: str) -> FloatArray:

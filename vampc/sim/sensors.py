@@ -191,7 +191,7 @@ class ForceSensor:
             m = np.array((fx + bx + nx, fy + by + ny, fz + bz + nz))
         else:
             m = np.array((fx + bx, fy + by, fz + bz))
-        m.flags.writeable = False
+        m.setflags(write=False)  # (cheaper than m.flags.writeable = False)
         self._last = m
         self._next_index = index + 1
         self._last_sample_time_s = index / self._rate
