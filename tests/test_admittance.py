@@ -17,6 +17,7 @@ from vampc.controllers.admittance import (
     admittance_drive,
     admittance_matrices,
     first_order_admittance_step,
+    first_order_coefficients,
     ifcl_virtual_force_N,
     normal_force_N,
     second_order_admittance_step,
@@ -234,6 +235,38 @@ def test_update_is_the_equation_functions(ctx: ControllerContext, mass_kg: float
     # Eq. 19 by hand: F_v = K_d e_dot + K_p e + K_i int e.
     assert ifcl_virtual_force_N(2.0, 3.0, 0.5, 0.1, params) == pytest.approx(
         params.kd_s * (2.0 - 3.0) / 0.1 + params.kp * 2.0 + params.ki_per_s * 0.5
+    )
+
+
+@pytest.mark.parametrize("stiffness", [0.0, 10000.0])
+def test_update_keeps_the_plain_step_after_a_force_free_start_and_a_new_period(
+    ctx: ControllerContext, stiffness: float
+) -> None:
+    """The 1 kHz shortcuts of update() (a zero offset kept without arithmetic, the step
+    coefficients kept per period) give the plain equation functions bit for bit."""
+    params = AdmittanceParams(stiffness_N_per_m=stiffness)
+    adm = VisualAdmittance(ctx, params)
+    image_map = translation_image_map(ctx.features.jacobian(Q_P1), ctx.robot.ee_jacobian(Q_P1))
+    offset, integral, previous = np.zeros(2), 0.0, None
+    forces = (0.0, 0.0, 10.0, 10.0, 4.0, 12.0, 9.0, 10.0)  # no force error at first
+    commands = (0.0, 0.0, 10.0, 10.0, 10.0, 10.0, 10.0, 10.0)
+    periods = (DT_S, DT_S, DT_S, DT_S, 2 * DT_S, 2 * DT_S, DT_S, DT_S)
+    for k, (force, command, dt) in enumerate(zip(forces, commands, periods, strict=True)):
+        error = command - force
+        integral += dt * error
+        virtual = ifcl_virtual_force_N(
+            error, error if previous is None else previous, integral, dt, params
+        )
+        previous = error
+        drive = admittance_drive(image_map, DIRECTION_X, virtual)
+        offset = first_order_admittance_step(offset, drive, dt, params)
+        obs = make_obs(ctx, Q_P1, (force, 0.0, 0.0), command, t_s=k * DT_S)
+        np.testing.assert_array_equal(adm.update(obs, dt), offset)
+        np.testing.assert_array_equal(adm.offset_px, offset)
+    assert np.any(offset != 0.0)
+    phi, gain = first_order_coefficients(DT_S, params)
+    np.testing.assert_array_equal(
+        first_order_admittance_step(offset, drive, DT_S, params), phi * offset + gain * drive
     )
 
 

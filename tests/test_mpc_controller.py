@@ -306,6 +306,23 @@ def test_torque_generator_is_eq_24_solved_for_t(two_link: RobotModel) -> None:
         TorqueGenerator(two_link, np.full(3, 20.0))
 
 
+def test_torque_generator_reports_and_checks_as_numpy_would(two_link: RobotModel) -> None:
+    limit = np.array([20.0, 3.0])
+    gen = TorqueGenerator(two_link, limit)
+    q, dq, u = np.array([0.7, -1.0]), np.array([0.3, -0.2]), np.array([1.0, -2.0])
+    for f in (None, np.zeros(3), np.array([0.0, -4.0, 0.0])):
+        cmd = gen.torque(q, dq, u, f)
+        tau = two_link.inverse_dynamics(q, dq, u, f_ee=f)
+        np.testing.assert_array_equal(cmd.torque_Nm, tau)
+        assert cmd.max_excess_Nm == float((np.abs(tau) - limit).max())
+        assert cmd.saturates == bool(np.any(np.abs(tau) > limit))
+    for bad in (np.array([np.inf, -np.inf]), np.array([np.nan, 0.0])):
+        with pytest.raises(ControllerError, match="dq must be finite"):
+            gen.torque(q, bad, u)
+    with pytest.raises(ControllerError, match="force_world_N must be a finite 3-vector"):
+        gen.torque(q, dq, u, np.array([np.inf, -np.inf, 0.0]))
+
+
 @pytest.mark.skipif(not SCENARIO.is_file(), reason="scenario not available")
 def test_short_closed_loop_on_the_paper_scenario() -> None:
     from vampc.scenario.load import load_scenario

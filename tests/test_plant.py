@@ -94,6 +94,25 @@ def test_free_space_step_has_no_contact_term(two_link: RobotModel) -> None:
     np.testing.assert_allclose(state.q, q_next, rtol=0, atol=1e-12)
 
 
+@pytest.mark.parametrize("x_m", [1.502, 1.49])
+def test_step_is_forward_dynamics_and_euler_bit_for_bit(two_link: RobotModel, x_m: float) -> None:
+    """In contact and out of it (no force, so no Jacobian term): the plant's step is exactly
+    ``RobotModel.forward_dynamics`` with the state's force and ``dq += dt ddq; q += dt dq``."""
+    q = _tool_at(two_link, np.array([0.7293, -1.0687]), np.array([x_m, 0.4, 0.0]))
+    dq, tau = np.array([0.3, -0.2]), np.array([4.0, -1.5])
+    plant = PinocchioPlant(two_link, paper_wall())
+    state = plant.reset(q, dq)
+    assert (state.contact_force_world_N[0] > 0.0) == (x_m > 1.5)
+    for _ in range(3):
+        force, q, dq = state.contact_force_world_N, state.q, state.dq
+        dq_next = dq + DT_S * two_link.forward_dynamics(q, dq, tau, force)
+        q_next = q + DT_S * dq_next
+        state = plant.step(tau, DT_S)
+        np.testing.assert_array_equal(state.dq, dq_next)
+        np.testing.assert_array_equal(state.q, q_next)
+        assert state.q is not q and state.dq is not dq  # fresh arrays
+
+
 def test_plant_needs_a_valid_reset(two_link: RobotModel) -> None:
     plant = PinocchioPlant(two_link, paper_wall())
     with pytest.raises(SimulationError, match="reset"):
