@@ -95,9 +95,10 @@ class TorqueGenerator:
         Raises:
             ControllerError: On a wrong shape or a non-finite input.
         """
-        q = np.asarray(q, dtype=np.float64)
-        dq = np.asarray(dq, dtype=np.float64)
-        u = np.asarray(acceleration_rad_s2, dtype=np.float64)
+        # dtype=float (float64) is several times cheaper to resolve than dtype=np.float64.
+        q = np.asarray(q, dtype=float)
+        dq = np.asarray(dq, dtype=float)
+        u = np.asarray(acceleration_rad_s2, dtype=float)
         shape = (self.n,)
         # This runs at 1 kHz: one shape test and one scalar test for NaN/inf in any input (a
         # sum of Python floats is NaN or inf if any term is); the detailed checks only on failure.
@@ -111,7 +112,7 @@ class TorqueGenerator:
                 self._vector(value, name)
         f: FloatArray | None = None
         if force_world_N is not None:
-            f = np.asarray(force_world_N, dtype=np.float64)
+            f = np.asarray(force_world_N, dtype=float)
             if f.shape != (3,):
                 raise ControllerError(f"force_world_N must be a finite 3-vector, got {f}")
             fx, fy, fz = f.tolist()
