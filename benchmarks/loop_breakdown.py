@@ -153,7 +153,9 @@ def main() -> None:
         best_wall = min(best_wall, log.wall_time_s)
         best_solve = min(best_solve, solve_s[0])
     recording = _Recording(controller)
+    solve_s[0] = 0.0
     log = simulate(scenario, recording)
+    controller_s = recording.step_s - solve_s[0]  # the controller's calls without its MPC steps
     n = log.n_steps
     us = 1e6 / n
     parts = _parts(scenario, log, recording, args.repeats)
@@ -166,6 +168,7 @@ def main() -> None:
     print(f"  {'  the rest: the 1 kHz work':50s} {(best_wall - best_solve) * us:7.2f} us")
     for name, seconds in parts.items():
         print(f"  {name:50s} {seconds * us:7.2f} us")
+    print(f"  {'controller calls without MPC steps (one run)':50s} {controller_s * us:7.2f} us")
     print(f"  {'sum of the parts':50s} {sum(parts.values()) * us:7.2f} us")
 
 
