@@ -121,7 +121,9 @@ class PinocchioPlant(Plant):
         self.n = int(robot.n)
         self._free_space = environment.is_empty
         self._zero3 = np.zeros(3)
+        self._zero3.flags.writeable = False
         self._state: PlantState | None = None
+        self._contact_force: FloatArray | None = None  # the state's force, None when zero
 
     @property
     def state(self) -> PlantState:
@@ -140,12 +142,17 @@ class PinocchioPlant(Plant):
         if state is None:
             raise SimulationError("PinocchioPlant: call reset() before step()")
         q, dq = state.q, state.dq
-        # Eq. 1 with the contact force of the current state (no Jacobian term in free space).
-        f_ee = None if self._free_space else state.contact_force_world_N
-        ddq = self.robot.forward_dynamics_unchecked(q, dq, tau_Nm, f_ee)
-        # Semi-implicit (symplectic) Euler.
-        dq = dq + dt_s * ddq
-        q = q + dt_s * dq
+        # Eq. 1 with the contact force of the current state (no Jacobian term without a force:
+        # J^T 0 = 0).
+        ddq = self.robot.forward_dynamics_unchecked(q, dq, tau_Nm, self._contact_force)
+        # Semi-implicit (symplectic) Euler, dq <- dq + dt ddq, q <- q + dt dq, in place on the
+        # fresh arrays of this step (the previous state's arrays are never modified).
+        ddq *= dt_s
+        ddq += dq
+        dq = ddq
+        step = dt_s * dq
+        step += q
+        q = step
         self._state = self._observe(q, dq)
         return self._state
 
@@ -153,9 +160,11 @@ class PinocchioPlant(Plant):
         """Tool pose and contact force at ``(q, dq)`` (one kinematics pass)."""
         rotation, position, velocity = self.robot.ee_pose_velocity_unchecked(q, dq)
         if self._free_space:
-            force = self._zero3
+            force, self._contact_force = self._zero3, None
         else:
             force = self.environment.force_on_environment(position, velocity)
+            fx, fy, fz = force.tolist()  # cheaper than force.any() on three values
+            self._contact_force = force if fx != 0.0 or fy != 0.0 or fz != 0.0 else None
         return PlantState(q, dq, position, rotation, force)
 
     def _initial(self, value: ArrayLike, name: str) -> FloatArray:
