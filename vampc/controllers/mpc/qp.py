@@ -238,6 +238,21 @@ def _finite(values: FloatArray) -> FloatArray:
     return np.maximum(out, -INFINITY, out=out)
 
 
+def _clip_finite(values: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """``values`` clipped to ``[-INFINITY, INFINITY]`` into ``out`` (default: in place)."""
+    if out is None:
+        out = values
+    np.minimum(values, INFINITY, out=out)
+    return np.maximum(out, -INFINITY, out=out)
+
+
+def _rows(index: NDArray[np.intp]) -> slice | NDArray[np.intp]:
+    """``index`` as a slice when it is a contiguous range (a view instead of a copy)."""
+    if index.shape[0] and index[-1] - index[0] + 1 == index.shape[0]:
+        return slice(int(index[0]), int(index[-1]) + 1)
+    return index
+
+
 def _fit(time_left_ms: float, per_iteration_ms: float | None, cap: int) -> int:
     """How many iterations of ``per_iteration_ms`` fit in ``time_left_ms``, at most ``cap``."""
     if per_iteration_ms is None or per_iteration_ms * cap <= time_left_ms:
@@ -374,7 +389,7 @@ class ProxQPSolver:
         Raises:
             SolverError: If the dimensions do not match or ProxSuite raises.
         """
-        if problem.n_variables != self.n_variables or problem.n_in != self.n_in:
+        if problem.g.shape[0] != self.n_variables or problem.l.shape[0] != self.n_in:
             raise SolverError(
                 f"QP dimensions ({problem.n_variables} variables, {problem.n_in} rows) do not "
                 f"match the allocated solver ({self.n_variables}, {self.n_in})",
@@ -421,10 +436,11 @@ class ProxQPSolver:
         iterations = int(info.iter)
         if deadline_s is not None:
             self._measure(1e3 * (self.clock() - solve_start), iterations, int(info.iter_ext))
-        self._x_previous[:] = results.x
+        x = np.array(results.x)
+        self._x_previous[:] = x
         status = _STATUS_NAMES.get(info.status, str(info.status))
         return QPResult(
-            x=np.array(results.x),
+            x=x,
             z=np.array(results.z[: self.n_in]),
             status=status,
             iterations=iterations,
@@ -500,7 +516,8 @@ class SoftQP:
             ProxSuite solvers).
 
     Attributes:
-        hard: The hard-stage problem data (inspectable).
+        hard: The hard-stage problem data (inspectable): its ``H`` and ``g`` are :attr:`H` and
+            :attr:`g` themselves, its rows and bounds the scaled ones of the last solve.
         elastic: The elastic-stage problem data (inspectable).
         hard_solver: ProxSuite solver of the hard stage (allocated once).
         elastic_solver: ProxSuite solver of the elastic stage (allocated once).
@@ -535,7 +552,12 @@ class SoftQP:
         self.box_lower = np.full(n_u, -np.inf)
         self.box_upper = np.full(n_u, np.inf)
 
-        self.hard = QPProblem.zeros(n_u, r)
+        # The hard stage hands ProxSuite the caller's H and g as they are (the same arrays).
+        hard = QPProblem.zeros(n_u, r)
+        self.hard = QPProblem(self.H, self.g, hard.C, hard.l, hard.u, hard.l_box, hard.u_box)
+        self._hard_rows = _rows(self.hard_index)
+        self._soft_rows = _rows(self.soft_index)
+        self._soft_multipliers = np.zeros(self.soft_index.shape[0])
         # Elastic rows: hard rows, then each soft row twice (lower side, upper side).
         n_h = r - n_s
         self.elastic = QPProblem.zeros(n_u + n_s, n_h + 2 * n_s)
@@ -553,7 +575,6 @@ class SoftQP:
         self._elastic_x0 = np.zeros(n_u + n_s)
         self._inv_norm = np.ones(r)
         self._min_row_norm = _MIN_ROW_NORM
-        self._scaled_G = np.zeros((r, n_u))
         self.clock = clock
         self.hard_solver = ProxQPSolver(
             n_u,
@@ -603,30 +624,24 @@ class SoftQP:
                 alone cannot be met) or returns a non-finite solution; ``status`` carries
                 ProxSuite's status. Not raised for a solve cut short by the deadline.
         """
-        lo = _finite(self.lower)
-        up = _finite(self.upper)
-        box_lo = _finite(self.box_lower)
-        box_up = _finite(self.box_upper)
-        # Unit-norm rows for ProxSuite (module docstring); infinite bounds stay infinite.
+        # Unit-norm rows for ProxSuite (module docstring), written straight into the hard
+        # problem (the elastic stage reads them there); infinite bounds stay infinite.
+        h = self.hard
         inv = self._inv_norm
-        np.sqrt(np.einsum("ij,ij->i", self.G, self.G), out=inv)
+        np.einsum("ij,ij->i", self.G, self.G, out=inv)
+        np.sqrt(inv, out=inv)
         inv[inv < self._min_row_norm] = 1.0
         np.divide(1.0, inv, out=inv)
-        g_scaled = np.multiply(self.G, inv[:, None], out=self._scaled_G)
-        lo_scaled = _finite(self.lower * inv)
-        up_scaled = _finite(self.upper * inv)
+        np.multiply(self.G, inv[:, None], out=h.C)
+        _clip_finite(np.multiply(self.lower, inv, out=h.l))
+        _clip_finite(np.multiply(self.upper, inv, out=h.u))
+        _clip_finite(self.box_lower, out=h.l_box)
+        _clip_finite(self.box_upper, out=h.u_box)
+        # h.H and h.g are self.H and self.g (no copy).
         n_u = self.n_u
         iterations = 0
         elapsed = 0.0
         if not force_elastic:
-            h = self.hard
-            h.H[:] = self.H
-            h.g[:] = self.g
-            h.C[:] = g_scaled
-            h.l[:] = lo_scaled
-            h.u[:] = up_scaled
-            h.l_box[:] = box_lo
-            h.u_box[:] = box_up
             res = self.hard_solver.solve(h, initial_u, deadline_s=deadline_s)
             iterations += res.iterations
             elapsed += res.solve_time_ms
@@ -635,21 +650,15 @@ class SoftQP:
             # Multipliers of the original rows: z_r = z_scaled,r / ||G_r||.
             if (
                 res.solved
-                and np.all(np.isfinite(res.x))
-                and (
-                    self.n_slacks == 0
-                    or np.max(np.abs(res.z[self.soft_index] * inv[self.soft_index]))
-                    <= self.slack_penalty
-                )
+                and np.isfinite(res.x).all()
+                and self._multipliers_within_penalty(res.z, inv)
             ):
                 return SoftQPResult(
                     u=res.x, row_slack=np.zeros(self.n_rows), elastic=False, status=res.status,
                     iterations=iterations, solve_time_ms=elapsed,
                 )  # fmt: skip
             if self.n_slacks == 0:
-                self._raise_if_failed(
-                    res.status, res.x, "hard", self._hard_violation(res.x, lo, up)
-                )
+                self._raise_if_failed(res.status, res.x, "hard", self._hard_violation(res.x))
                 return SoftQPResult(
                     u=res.x, row_slack=np.zeros(self.n_rows), elastic=False, status=res.status,
                     iterations=iterations, solve_time_ms=elapsed,
@@ -658,23 +667,24 @@ class SoftQP:
                 return self._deadline_result(res.x, None, False, iterations, elapsed)
         e = self.elastic
         n_h = self.hard_index.shape[0]
+        hard_rows, soft_rows = self._hard_rows, self._soft_rows
         e.H[:n_u, :n_u] = self.H
         e.g[:n_u] = self.g
-        e.C[:n_h, :n_u] = g_scaled[self.hard_index]
-        e.l[:n_h] = lo_scaled[self.hard_index]
-        e.u[:n_h] = up_scaled[self.hard_index]
-        g_soft = g_scaled[self.soft_index]
-        inv_soft = inv[self.soft_index]
+        e.C[:n_h, :n_u] = h.C[hard_rows]
+        e.l[:n_h] = h.l[hard_rows]
+        e.u[:n_h] = h.u[hard_rows]
+        g_soft = h.C[soft_rows]
+        inv_soft = inv[soft_rows]
         e.C[self._rows_lo, :n_u] = g_soft
         e.C[self._rows_up, :n_u] = g_soft
         e.C[self._rows_lo, self._slack_cols] = inv_soft  # (G U + sigma) / ||G|| >= lower
         e.C[self._rows_up, self._slack_cols] = -inv_soft  # (G U - sigma) / ||G|| <= upper
-        e.l[self._rows_lo] = lo_scaled[self.soft_index]
+        e.l[self._rows_lo] = h.l[soft_rows]
         e.u[self._rows_lo] = INFINITY
         e.l[self._rows_up] = -INFINITY
-        e.u[self._rows_up] = up_scaled[self.soft_index]
-        e.l_box[:n_u] = box_lo
-        e.u_box[:n_u] = box_up
+        e.u[self._rows_up] = h.u[soft_rows]
+        e.l_box[:n_u] = h.l_box
+        e.u_box[:n_u] = h.u_box
         x0 = None
         if initial_u is not None:
             x0 = self._elastic_x0
@@ -689,9 +699,7 @@ class SoftQP:
         elapsed += res.solve_time_ms
         if res.deadline_hit:
             return self._deadline_result(res.x[:n_u], res.x[n_u:], True, iterations, elapsed)
-        self._raise_if_failed(
-            res.status, res.x, "elastic", self._hard_violation(res.x[:n_u], lo, up)
-        )
+        self._raise_if_failed(res.status, res.x, "elastic", self._hard_violation(res.x[:n_u]))
         row_slack = np.zeros(self.n_rows)
         row_slack[self.soft_index] = np.maximum(res.x[n_u:], 0.0)
         return SoftQPResult(
@@ -716,12 +724,27 @@ class SoftQP:
             iterations=iterations, solve_time_ms=elapsed_ms, deadline_hit=True,
         )  # fmt: skip
 
-    def _hard_violation(self, u: FloatArray, lower: FloatArray, upper: FloatArray) -> float:
+    def _multipliers_within_penalty(self, z: FloatArray, inv_norm: FloatArray) -> bool:
+        """Whether every soft row's multiplier ``|z_r / ||G_r|| |`` is at most the penalty rho.
+
+        Args:
+            z: The hard stage's multipliers of the scaled rows, shape (r,).
+            inv_norm: The rows' scale factors ``1 / ||G_r||``, shape (r,).
+        """
+        if self.n_slacks == 0:
+            return True
+        soft = self._soft_rows
+        scaled = self._soft_multipliers
+        np.multiply(z[soft], inv_norm[soft], out=scaled)
+        return bool(np.abs(scaled, out=scaled).max() <= self.slack_penalty)
+
+    def _hard_violation(self, u: FloatArray) -> float:
         """Largest violation of the hard rows and of the box by ``u`` (row and box units)."""
         worst = 0.0
         if self.hard_index.shape[0]:
-            g = self.G[self.hard_index] @ u
-            excess = np.maximum(g - upper[self.hard_index], lower[self.hard_index] - g)
+            rows = self._hard_rows
+            g = self.G[rows] @ u
+            excess = np.maximum(g - _finite(self.upper[rows]), _finite(self.lower[rows]) - g)
             worst = float(np.max(excess, initial=0.0))
         box = np.maximum(u - self.box_upper, self.box_lower - u)
         return max(worst, float(np.max(box, initial=0.0)))
