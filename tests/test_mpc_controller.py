@@ -233,6 +233,33 @@ def test_a_torque_margin_beyond_the_limits_names_its_key(context: ControllerCont
     make_controller("classical", context, {"torque_margin_Nm": 25.0})  # no torque rows
 
 
+def test_info_of_a_solve_is_shared_read_only_until_the_next_solve(
+    context: ControllerContext,
+) -> None:
+    ctrl = ProposedMPC(context, MPCControllerParams(sqp=SQPSettings(deadline_ms=None)))
+    out0 = ctrl.step(observe(context, 0.0, Q_START, np.zeros(2)))
+    out1 = ctrl.step(observe(context, 0.001, Q_START, np.zeros(2), new_frame=False))
+    plan = ctrl.solution
+    assert plan is not None and out0.info["mpc_solved"] and not out1.info["mpc_solved"]
+    for out in (out0, out1):
+        info = out.info
+        assert (info["status"], info["sqp_iterations"], info["qp_iterations"]) == (
+            plan.status, plan.sqp_iterations, plan.qp_iterations,
+        )  # fmt: skip
+        assert dict(info["active_slacks"]) == dict(plan.active_slacks)
+        np.testing.assert_array_equal(info["planned_acceleration_rad_s2"], plan.u[0])
+        with pytest.raises(ValueError, match="read-only"):
+            info["planned_acceleration_rad_s2"][0] = 1.0
+        with pytest.raises(TypeError):
+            info["active_slacks"]["force"] = 1.0  # type: ignore[index]
+    # The entries that change at every call are the call's own.
+    assert out0.info is not out1.info
+    assert out0.info["active_slacks"] is not plan.active_slacks
+    ctrl.step(observe(context, 0.02, Q_START, np.zeros(2)))
+    assert ctrl.solution is not plan
+    np.testing.assert_array_equal(out1.info["planned_acceleration_rad_s2"], plan.u[0])
+
+
 def test_unknown_param_is_refused(context: ControllerContext) -> None:
     with pytest.raises(ConfigError, match="unknown parameter") as info:
         make_controller("proposed", context, {"horizon": 6})

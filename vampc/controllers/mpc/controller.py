@@ -37,6 +37,7 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
+from types import MappingProxyType
 from typing import Any, ClassVar, Literal, get_args
 
 import numpy as np
@@ -271,6 +272,9 @@ class MPCController(Controller):
         if self.admittance is not None:
             self.admittance.reset()
         self.solution: MPCSolution | None = None
+        # (u_0, the info's entries of the solution) of the last solve; set by _solve before
+        # the first use.
+        self._solution_info: tuple[FloatArray, Mapping[str, Any]] = (self._zero_offset, {})
         self._solve_time_s = -math.inf
         self._next_solve_s = -math.inf
         self._frame_time_s = -math.inf
@@ -288,26 +292,25 @@ class MPCController(Controller):
             if self.admittance is not None
             else self._zero_offset
         )
-        s_r = np.asarray(obs.desired_features_px, dtype=np.float64) + offset
+        s_r = np.asarray(obs.desired_features_px, dtype=float) + offset
         solve_ms = None
         solved = False
         if self.solution is None or obs.t_s >= self._next_solve_s - _DUE_EPS_S:
             self._solve(obs, offset)
             solve_ms = self.solution.solve_time_ms if self.solution is not None else None
             solved = True
-        sol = self.solution
-        assert sol is not None
-        command = self.torque_generator.torque(obs.q, obs.dq, sol.u[0], obs.force_world_N)
+        # The parts of the info that change only when the MPC solves (read-only, shared by the
+        # calls until the next solve).
+        u0, solution_info = self._solution_info
+        command = self.torque_generator.torque(obs.q, obs.dq, u0, obs.force_world_N)
         info: dict[str, Any] = {
             "mpc_solved": solved,
-            "status": sol.status,
-            "sqp_iterations": sol.sqp_iterations,
-            "qp_iterations": sol.qp_iterations,
-            "active_slacks": dict(sol.active_slacks),
-            "planned_acceleration_rad_s2": sol.u[0].copy(),
+            **solution_info,
             "torque_saturates": command.saturates,
         }
         if solved:
+            sol = self.solution
+            assert sol is not None
             active = {f: v for f, v in sol.active_slacks.items() if v > _SLACK_EVENT_TOL}
             if active or not sol.converged or sol.deadline_hit:
                 event: dict[str, Any] = {
@@ -365,7 +368,19 @@ class MPCController(Controller):
                 if p.warm_start_shift
                 else self.solution.u
             )
-        self.solution = self.solver.solve(stage, guess)
+        sol = self.solution = self.solver.solve(stage, guess)
+        u0 = sol.u[0].copy()
+        u0.setflags(write=False)
+        self._solution_info = (
+            u0,
+            {
+                "status": sol.status,
+                "sqp_iterations": sol.sqp_iterations,
+                "qp_iterations": sol.qp_iterations,
+                "active_slacks": MappingProxyType(dict(sol.active_slacks)),
+                "planned_acceleration_rad_s2": u0,
+            },
+        )
         if self.on_step is not None:
             wall_ms = 1e3 * (time.perf_counter() - start)
             self.on_step(MPCStep(stage, guess, self.solution, wall_ms))
