@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +28,8 @@ from vampc.controllers.mpc.problem import MPCProgramme, MPCProgrammeParams, SQPS
 from vampc.controllers.torque_generator import TorqueGenerator
 from vampc.errors import ConfigError, ControllerError
 from vampc.model.robot import RobotModel
+from vampc.scenario.load import load_scenario
+from vampc.sim.loop import controller_context
 
 Q_P1_NEAR = np.array([0.74, -1.08])  # tip about 1 cm in front of the wall, near P1
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "two_link_paper.yaml"
@@ -258,6 +260,22 @@ def test_info_of_a_solve_is_shared_read_only_until_the_next_solve(
     ctrl.step(observe(context, 0.02, Q_START, np.zeros(2)))
     assert ctrl.solution is not plan
     np.testing.assert_array_equal(out1.info["planned_acceleration_rad_s2"], plan.u[0])
+
+
+def test_batched_desired_features_give_the_per_time_references_bit_for_bit() -> None:
+    scenario = load_scenario("two_link_paper")
+    batched_ctx = controller_context(scenario)
+    assert batched_ctx.desired_features_at_times is not None
+    per_time_ctx = replace(batched_ctx, desired_features_at_times=None)
+    references = []
+    for ctx in (batched_ctx, per_time_ctx):
+        steps: list[MPCStep] = []
+        ctrl = ProposedMPC(ctx, MPCControllerParams(sqp=SQPSettings(deadline_ms=None)))
+        ctrl.on_step = steps.append
+        for k in range(3):
+            ctrl.step(observe(ctx, 1.45 + 0.02 * k, Q_START, np.zeros(2)))
+        references.append([step.stage.reference_features_px.tobytes() for step in steps])
+    assert len(references[0]) == 3 and references[0] == references[1]
 
 
 def test_unknown_param_is_refused(context: ControllerContext) -> None:

@@ -73,6 +73,24 @@ def test_phase_lookup_any_order(paper_path: DesiredPath) -> None:
         np.testing.assert_allclose(paper_path.position(t), expected, atol=1e-12)
 
 
+def test_positions_are_position_per_time_bit_for_bit() -> None:
+    p0, p1, p2 = np.array([0.1, 0.2, 0.3]), np.array([1.0, -1.0, 2.5]), np.array([0.7, 0.4, 0.0])
+    path = DesiredPath(
+        (
+            PathPhase("hold", "hold", 0.0, 0.5, p0),
+            PathPhase("jerk", "min_jerk", 0.5, 1.7, p0, p1),
+            PathPhase("line", "linear", 1.7, 3.1, p1, p2),
+        )
+    )
+    rng = np.random.default_rng(1)
+    grid = (np.arange(-0.2, 3.5, 0.0071) + 0.02 * np.arange(1, 8)[:, None]).tolist()
+    for times in [*grid, rng.uniform(-1.0, 4.0, 50).tolist(), [0.5, 1.7, 3.1], [2.0], []]:
+        batched = path.positions(times)
+        assert batched.shape == (len(times), 3)
+        single = np.array([path.position(t) for t in times]).reshape(len(times), 3)
+        assert batched.tobytes() == single.tobytes()
+
+
 def test_pose_uses_fixed_rotation() -> None:
     c, s = math.cos(0.3), math.sin(0.3)
     rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

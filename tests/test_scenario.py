@@ -131,6 +131,21 @@ def test_desired_features_fast_path_matches_the_general_projection(
         np.testing.assert_allclose(scenario.desired_features(t), general, rtol=1e-12, atol=1e-9)
 
 
+@pytest.mark.parametrize("name", ["two_link_paper", "ur5_table", "panda_eye_in_hand"])
+def test_desired_features_at_times_is_desired_features_per_time_bit_for_bit(name: str) -> None:
+    scenario = load_scenario(name)
+    # The Panda's camera is eye-in-hand: the per-time fallback.
+    assert (scenario._desired_fast is None) == (name == "panda_eye_in_hand")
+    end = scenario.path_reference.end_s
+    rng = np.random.default_rng(2)
+    grid = (np.arange(-0.1, end + 0.3, 0.0173) + 0.02 * np.arange(1, 7)[:, None]).T.tolist()
+    for times in [*grid, rng.uniform(-0.5, end + 0.5, 40).tolist(), [1.5], []]:
+        batched = scenario.desired_features_at_times(times)
+        assert batched.shape == (len(times), scenario.point_features.dim)
+        single = np.array([scenario.desired_features(t) for t in times])
+        assert batched.tobytes() == single.reshape(batched.shape).tobytes()
+
+
 def test_ur5_desired_features_are_the_tool_at_the_desired_pose(ur5_scenario: Scenario) -> None:
     """With the initial orientation, s_d(0) is what the camera sees with the tool at P1."""
     s = ur5_scenario

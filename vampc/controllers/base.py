@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
@@ -132,6 +132,10 @@ class ControllerContext:
         camera_rate_Hz: Rate of the camera, Hz.
         desired_features_at: Function t_s -> s_d(t), px, shape (2k,) (the "virtual camera" of
             Section 5.1 applied to the desired path).
+        desired_features_at_times: Optional batched form of ``desired_features_at``: times
+            (a sequence of s) -> s_d at each, px, a new array of shape (len(times), 2k), row
+            ``i`` bit for bit ``desired_features_at(times[i])``; None: callers call
+            ``desired_features_at`` per time.
     """
 
     robot: RobotModel
@@ -149,6 +153,7 @@ class ControllerContext:
     plant_rate_Hz: float
     camera_rate_Hz: float
     desired_features_at: Callable[[float], FloatArray]
+    desired_features_at_times: Callable[[Sequence[float]], FloatArray] | None = None
 
 
 P = TypeVar("P")

@@ -19,7 +19,7 @@ and use plain float arithmetic, allocating only the result array.
 from __future__ import annotations
 
 from bisect import bisect_right
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
 from typing import Literal
@@ -334,6 +334,21 @@ class DesiredPath:
             Position, world frame, m, shape (3,).
         """
         return np.array(_phase_position(self._caches[self._phase_index(t_s)], t_s))
+
+    def positions(self, times_s: Sequence[float]) -> FloatArray:
+        """Desired positions at several times: row ``i`` is :meth:`position` at ``times_s[i]``.
+
+        The same float arithmetic per time (bit for bit); one array for all times.
+
+        Args:
+            times_s: Times, s (best in increasing order: the phase index is cached).
+
+        Returns:
+            Positions, world frame, m, shape (len(times_s), 3).
+        """
+        caches, index = self._caches, self._phase_index
+        rows = [_phase_position(caches[index(t)], t) for t in times_s]
+        return np.array(rows, dtype=float).reshape(len(rows), 3)
 
     def velocity(self, t_s: float) -> FloatArray:
         """Desired velocity at ``t_s`` (analytic derivative of :meth:`position`).

@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, cast
 
@@ -244,6 +244,30 @@ class Scenario:
         out = np.empty(2 * z.size)
         out[0::2] = fx * p_c[:, 0] / z + cx
         out[1::2] = fy * p_c[:, 1] / z + cy
+        return out
+
+    def desired_features_at_times(self, times_s: Sequence[float]) -> FloatArray:
+        """Desired features at several times: row ``i`` is :meth:`desired_features` at
+        ``times_s[i]``, bit for bit, px, shape (len(times_s), 2k).
+
+        For a fixed camera the points of all times are moved and projected at once (the same
+        operations per time, broadcast); otherwise one :meth:`desired_features` call per time.
+
+        Args:
+            times_s: Times, s (best in increasing order: the path caches its phase index).
+        """
+        fast = self._desired_fast
+        if fast is None:
+            rows = [self.desired_features(t) for t in times_s]
+            return np.array(rows).reshape(len(rows), self.point_features.dim)
+        offsets_camera, r_wc, t_wc, fx, fy, cx, cy = fast
+        # (position - t_wc) @ r_wc per time as a stack of (1, 3) @ (3, 3) products.
+        moved = (self.path_reference.positions(times_s) - t_wc)[:, None, :] @ r_wc
+        p_c = offsets_camera + moved
+        z = p_c[:, :, 2]
+        out = np.empty((p_c.shape[0], 2 * z.shape[1]))
+        out[:, 0::2] = fx * p_c[:, :, 0] / z + cx
+        out[:, 1::2] = fy * p_c[:, :, 1] / z + cy
         return out
 
     @functools.cached_property

@@ -91,6 +91,7 @@ def controller_context(scenario: Scenario) -> ControllerContext:
         plant_rate_Hz=scenario.config.simulation.plant_rate_Hz,
         camera_rate_Hz=scenario.config.camera.frame_rate_Hz,
         desired_features_at=scenario.desired_features,
+        desired_features_at_times=scenario.desired_features_at_times,
     )
 
 

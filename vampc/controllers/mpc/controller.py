@@ -342,10 +342,15 @@ class MPCController(Controller):
             # The frame is older than the joint state: move it to q0 with the feature model.
             s0 = s0 + ctx.features.features(q0) - ctx.features.features(self._q_frame)
         # s_r,i = s_d(t + i dt) + e_s and F*(t + tau) + delta_f at the grid points and the
-        # sub-steps: the reference API takes one time, so one call per time, into one array.
+        # sub-steps: the desired features of all grid times in one call when the context has
+        # the batched form, the force command one call per time, into one array.
         times = (t + self._force_offsets_s).tolist()
         n_p = p.horizon_steps
-        reference = np.array([ctx.desired_features_at(ti) for ti in times[:n_p]])
+        batched = ctx.desired_features_at_times
+        if batched is not None:
+            reference = batched(times[:n_p])
+        else:
+            reference = np.array([ctx.desired_features_at(ti) for ti in times[:n_p]])
         reference += offset
         bounds = np.fromiter(map(ctx.force_command.magnitude_N, times), np.float64, len(times))
         bounds += p.force_tolerance_N
