@@ -547,14 +547,19 @@ class SoftQP:
         self.H = np.zeros((n_u, n_u))
         self.g = np.zeros(n_u)
         self.G = np.zeros((r, n_u))
-        self.lower = np.full(r, -np.inf)
-        self.upper = np.full(r, np.inf)
-        self.box_lower = np.full(n_u, -np.inf)
-        self.box_upper = np.full(n_u, np.inf)
+        # Lower and upper bounds are the two rows of one array, so that they are scaled and
+        # clipped by one call each.
+        self._bounds = np.array([np.full(r, -np.inf), np.full(r, np.inf)])
+        self.lower, self.upper = self._bounds
+        self._box = np.array([np.full(n_u, -np.inf), np.full(n_u, np.inf)])
+        self.box_lower, self.box_upper = self._box
 
         # The hard stage hands ProxSuite the caller's H and g as they are (the same arrays).
-        hard = QPProblem.zeros(n_u, r)
-        self.hard = QPProblem(self.H, self.g, hard.C, hard.l, hard.u, hard.l_box, hard.u_box)
+        hard_bounds, hard_box = np.zeros((2, r)), np.zeros((2, n_u))
+        self._hard_bounds, self._hard_box = hard_bounds, hard_box
+        self.hard = QPProblem(
+            self.H, self.g, np.zeros((r, n_u)), hard_bounds[0], hard_bounds[1], *hard_box
+        )
         self._hard_rows = _rows(self.hard_index)
         self._soft_rows = _rows(self.soft_index)
         self._soft_multipliers = np.zeros(self.soft_index.shape[0])
@@ -633,10 +638,8 @@ class SoftQP:
         inv[inv < self._min_row_norm] = 1.0
         np.divide(1.0, inv, out=inv)
         np.multiply(self.G, inv[:, None], out=h.C)
-        _clip_finite(np.multiply(self.lower, inv, out=h.l))
-        _clip_finite(np.multiply(self.upper, inv, out=h.u))
-        _clip_finite(self.box_lower, out=h.l_box)
-        _clip_finite(self.box_upper, out=h.u_box)
+        _clip_finite(np.multiply(self._bounds, inv, out=self._hard_bounds))  # h.l, h.u
+        _clip_finite(self._box, out=self._hard_box)  # h.l_box, h.u_box
         # h.H and h.g are self.H and self.g (no copy).
         n_u = self.n_u
         iterations = 0
