@@ -219,6 +219,56 @@ def test_soft_qp_relaxes_only_soft_rows() -> None:
         SoftQP(1, np.array([True]), slack_penalty=0.0)
 
 
+def test_soft_qp_hands_proxsuite_unit_rows_and_finite_bounds() -> None:
+    # Soft rows not contiguous, an all-zero row (not scaled), infinite and huge bounds.
+    rng = np.random.default_rng(3)
+    n, r = 4, 7
+    soft = np.array([True, False, True, True, False, True, False])
+    qp = SoftQP(n, soft, slack_penalty=50.0)
+    a = rng.standard_normal((n, n))
+    qp.H[:], qp.g[:] = a @ a.T + np.eye(n), rng.standard_normal(n)
+    qp.G[:] = rng.standard_normal((r, n)) * np.array([1e-3, 1.0, 1e3, 1.0, 1.0, 10.0, 1.0])[:, None]
+    qp.G[4] = 0.0
+    qp.lower[:], qp.upper[:] = -1.0, 1.0
+    qp.lower[1], qp.upper[4], qp.upper[0] = -np.inf, np.inf, 2e25
+    qp.box_lower[:], qp.box_upper[:] = -np.inf, 3.0
+    norm = np.linalg.norm(qp.G, axis=1)
+    norm[4] = 1.0
+    for force_elastic in (False, True):
+        res = qp.solve(force_elastic=force_elastic)
+        h = qp.hard
+        assert h.H is qp.H and h.g is qp.g
+        np.testing.assert_allclose(h.C, qp.G / norm[:, None], rtol=1e-15, atol=0.0)
+        np.testing.assert_allclose(np.linalg.norm(h.C[[0, 1, 2, 3, 5, 6]], axis=1), 1.0)
+        lower = np.maximum(qp.lower / norm, -1e20)
+        upper = np.minimum(qp.upper / norm, 1e20)
+        np.testing.assert_allclose(h.l, lower, rtol=1e-15, atol=0.0)
+        np.testing.assert_allclose(h.u, upper, rtol=1e-15, atol=0.0)
+        assert h.l[1] == -1e20 and h.u[4] == 1e20 and h.u[0] == 1e20
+        np.testing.assert_array_equal(h.l_box, -1e20)
+        np.testing.assert_array_equal(h.u_box, 3.0)
+        if force_elastic:
+            # Elastic rows: the hard rows, then each soft row's lower and upper side.
+            e, hard_rows, soft_rows = qp.elastic, [1, 4, 6], [0, 2, 3, 5]
+            np.testing.assert_array_equal(e.C[:3, :n], h.C[hard_rows])
+            np.testing.assert_array_equal(e.C[3:7, :n], h.C[soft_rows])
+            np.testing.assert_array_equal(e.C[7:, :n], h.C[soft_rows])
+            np.testing.assert_array_equal(e.C[3:7, n:], np.diag(1.0 / norm[soft_rows]))
+            np.testing.assert_array_equal(e.C[7:, n:], -np.diag(1.0 / norm[soft_rows]))
+            np.testing.assert_array_equal(e.l[:7], np.concatenate([h.l[hard_rows], h.l[soft_rows]]))
+            np.testing.assert_array_equal(e.u[:3], h.u[hard_rows])
+            np.testing.assert_array_equal(e.u[7:], h.u[soft_rows])
+            np.testing.assert_array_equal(e.l_box[:n], h.l_box)
+            np.testing.assert_array_equal(e.H[:n, :n], qp.H)
+        assert res.elastic == force_elastic and res.status == "solved"
+        if not force_elastic:  # the solution of ProxSuite on the plainly built problem
+            ref = ProxQPSolver(n, r).solve(
+                QPProblem(qp.H.copy(), qp.g.copy(), qp.G / norm[:, None], lower, upper,
+                          np.full(n, -1e20), np.full(n, 3.0))
+            )  # fmt: skip
+            np.testing.assert_allclose(res.u, ref.x, atol=1e-9)
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_soft_qp_hard_stage_solves_ill_conditioned_feasible_qps(seed: int) -> None:
     # A Panda's or one-point UR5's scaled Hessian: eigenvalues 1e-4 to 3e5 (features that leave
