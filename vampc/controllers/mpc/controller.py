@@ -285,7 +285,7 @@ class MPCController(Controller):
         if obs.new_camera_frame or self._q_frame is None:
             # The joint positions of the frame's capture (they differ from q under latency).
             q_frame = obs.q if obs.camera_q is None else obs.camera_q
-            self._q_frame = np.array(q_frame, dtype=np.float64)
+            self._q_frame = np.array(q_frame, dtype=float)
             self._frame_time_s = obs.camera_time_s
         offset = (
             self.admittance.update(obs, self._plant_dt_s)
@@ -336,8 +336,8 @@ class MPCController(Controller):
         p: MPCControllerParams = self.params
         ctx = self.context
         t = obs.t_s
-        q0 = np.asarray(obs.q, dtype=np.float64)
-        s0 = np.asarray(obs.features_px, dtype=np.float64)
+        q0 = np.asarray(obs.q, dtype=float)
+        s0 = np.asarray(obs.features_px, dtype=float)
         if self._q_frame is not None and self._frame_time_s < t - _DUE_EPS_S:
             # The frame is older than the joint state: move it to q0 with the feature model.
             s0 = s0 + ctx.features.features(q0) - ctx.features.features(self._q_frame)
@@ -352,16 +352,16 @@ class MPCController(Controller):
         else:
             reference = np.array([ctx.desired_features_at(ti) for ti in times[:n_p]])
         reference += offset
-        bounds = np.fromiter(map(ctx.force_command.magnitude_N, times), np.float64, len(times))
+        bounds = np.fromiter(map(ctx.force_command.magnitude_N, times), float, len(times))
         bounds += p.force_tolerance_N
         force_upper, force_upper_sub = bounds[:n_p], bounds[n_p:]
         stage = MPCStage(
             t_s=t,
             q0=q0,
-            dq0=np.asarray(obs.dq, dtype=np.float64),
+            dq0=np.asarray(obs.dq, dtype=float),
             features_px=s0,
-            force_world_N=np.asarray(obs.force_world_N, dtype=np.float64),
-            force_direction_world=np.asarray(obs.force_direction_world, dtype=np.float64),
+            force_world_N=np.asarray(obs.force_world_N, dtype=float),
+            force_direction_world=np.asarray(obs.force_direction_world, dtype=float),
             reference_features_px=reference,
             force_upper_N=force_upper,
             force_upper_substeps_N=force_upper_sub,
