@@ -37,6 +37,7 @@ import math
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
+from types import MappingProxyType
 from typing import Any, ClassVar, Literal, get_args
 
 import numpy as np
@@ -271,6 +272,9 @@ class MPCController(Controller):
         if self.admittance is not None:
             self.admittance.reset()
         self.solution: MPCSolution | None = None
+        # (u_0, the info's entries of the solution) of the last solve; set by _solve before
+        # the first use.
+        self._solution_info: tuple[FloatArray, Mapping[str, Any]] = (self._zero_offset, {})
         self._solve_time_s = -math.inf
         self._next_solve_s = -math.inf
         self._frame_time_s = -math.inf
@@ -281,33 +285,32 @@ class MPCController(Controller):
         if obs.new_camera_frame or self._q_frame is None:
             # The joint positions of the frame's capture (they differ from q under latency).
             q_frame = obs.q if obs.camera_q is None else obs.camera_q
-            self._q_frame = np.array(q_frame, dtype=np.float64)
+            self._q_frame = np.array(q_frame, dtype=float)
             self._frame_time_s = obs.camera_time_s
         offset = (
             self.admittance.update(obs, self._plant_dt_s)
             if self.admittance is not None
             else self._zero_offset
         )
-        s_r = np.asarray(obs.desired_features_px, dtype=np.float64) + offset
+        s_r = np.asarray(obs.desired_features_px, dtype=float) + offset
         solve_ms = None
         solved = False
         if self.solution is None or obs.t_s >= self._next_solve_s - _DUE_EPS_S:
             self._solve(obs, offset)
             solve_ms = self.solution.solve_time_ms if self.solution is not None else None
             solved = True
-        sol = self.solution
-        assert sol is not None
-        command = self.torque_generator.torque(obs.q, obs.dq, sol.u[0], obs.force_world_N)
+        # The parts of the info that change only when the MPC solves (read-only, shared by the
+        # calls until the next solve).
+        u0, solution_info = self._solution_info
+        command = self.torque_generator.torque(obs.q, obs.dq, u0, obs.force_world_N)
         info: dict[str, Any] = {
             "mpc_solved": solved,
-            "status": sol.status,
-            "sqp_iterations": sol.sqp_iterations,
-            "qp_iterations": sol.qp_iterations,
-            "active_slacks": dict(sol.active_slacks),
-            "planned_acceleration_rad_s2": sol.u[0].copy(),
+            **solution_info,
             "torque_saturates": command.saturates,
         }
         if solved:
+            sol = self.solution
+            assert sol is not None
             active = {f: v for f, v in sol.active_slacks.items() if v > _SLACK_EVENT_TOL}
             if active or not sol.converged or sol.deadline_hit:
                 event: dict[str, Any] = {
@@ -333,27 +336,32 @@ class MPCController(Controller):
         p: MPCControllerParams = self.params
         ctx = self.context
         t = obs.t_s
-        q0 = np.asarray(obs.q, dtype=np.float64)
-        s0 = np.asarray(obs.features_px, dtype=np.float64)
+        q0 = np.asarray(obs.q, dtype=float)
+        s0 = np.asarray(obs.features_px, dtype=float)
         if self._q_frame is not None and self._frame_time_s < t - _DUE_EPS_S:
             # The frame is older than the joint state: move it to q0 with the feature model.
             s0 = s0 + ctx.features.features(q0) - ctx.features.features(self._q_frame)
         # s_r,i = s_d(t + i dt) + e_s and F*(t + tau) + delta_f at the grid points and the
-        # sub-steps: the reference API takes one time, so one call per time, into one array.
+        # sub-steps: the desired features of all grid times in one call when the context has
+        # the batched form, the force command one call per time, into one array.
         times = (t + self._force_offsets_s).tolist()
         n_p = p.horizon_steps
-        reference = np.array([ctx.desired_features_at(ti) for ti in times[:n_p]])
+        batched = ctx.desired_features_at_times
+        if batched is not None:
+            reference = batched(times[:n_p])
+        else:
+            reference = np.array([ctx.desired_features_at(ti) for ti in times[:n_p]])
         reference += offset
-        bounds = np.fromiter(map(ctx.force_command.magnitude_N, times), np.float64, len(times))
+        bounds = np.fromiter(map(ctx.force_command.magnitude_N, times), float, len(times))
         bounds += p.force_tolerance_N
         force_upper, force_upper_sub = bounds[:n_p], bounds[n_p:]
         stage = MPCStage(
             t_s=t,
             q0=q0,
-            dq0=np.asarray(obs.dq, dtype=np.float64),
+            dq0=np.asarray(obs.dq, dtype=float),
             features_px=s0,
-            force_world_N=np.asarray(obs.force_world_N, dtype=np.float64),
-            force_direction_world=np.asarray(obs.force_direction_world, dtype=np.float64),
+            force_world_N=np.asarray(obs.force_world_N, dtype=float),
+            force_direction_world=np.asarray(obs.force_direction_world, dtype=float),
             reference_features_px=reference,
             force_upper_N=force_upper,
             force_upper_substeps_N=force_upper_sub,
@@ -365,7 +373,19 @@ class MPCController(Controller):
                 if p.warm_start_shift
                 else self.solution.u
             )
-        self.solution = self.solver.solve(stage, guess)
+        sol = self.solution = self.solver.solve(stage, guess)
+        u0 = sol.u[0].copy()
+        u0.setflags(write=False)
+        self._solution_info = (
+            u0,
+            {
+                "status": sol.status,
+                "sqp_iterations": sol.sqp_iterations,
+                "qp_iterations": sol.qp_iterations,
+                "active_slacks": MappingProxyType(dict(sol.active_slacks)),
+                "planned_acceleration_rad_s2": u0,
+            },
+        )
         if self.on_step is not None:
             wall_ms = 1e3 * (time.perf_counter() - start)
             self.on_step(MPCStep(stage, guess, self.solution, wall_ms))
