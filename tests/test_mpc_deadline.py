@@ -117,7 +117,8 @@ def test_the_iteration_estimate_sets_max_iter() -> None:
     assert solver.iteration_caps(0.0) == (0, 0)
     preset(solver, outer_ms=0.5, inner_ms=0.125)
     assert solver.iteration_caps(10.0) == (20, 80)
-    assert solver.iteration_caps(0.375) == (0, 3)
+    assert solver.iteration_caps(0.375) == (1, 3)  # one outer iteration of 3 inner ones
+    assert solver.iteration_caps(0.1) == (0, 0)  # not one inner iteration
     assert solver.iteration_caps(1e6) == (1000, solver.max_inner_iterations)  # never above
     res = solver.solve(small_qp(), deadline_s=10e-3)  # 10 ms left on the frozen clock
     assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (20, 80)
@@ -138,6 +139,20 @@ def test_not_one_iteration_left_does_not_run_proxsuite() -> None:
     assert res.status == "deadline" and res.deadline_hit and res.iterations == 0
     np.testing.assert_array_equal(res.x, x0)
     assert solver.n_solves == 0
+
+
+def test_a_slow_outer_iteration_estimate_does_not_lock_the_solver_out() -> None:
+    # One slow solve measured 4 ms per outer iteration (tens of inner ones of 0.125 ms each): with
+    # 3 ms left the solver still runs one outer iteration of at most 24 inner ones, and the
+    # solve it runs updates the estimates (before the fix: max_iter 0, "not run" for ever).
+    clock = StepClock(1e-4)  # each reading 0.1 ms later: the solve measures 0.1 ms
+    solver = ProxQPSolver(2, 1, clock=clock)
+    preset(solver, outer_ms=4.0, inner_ms=0.125)
+    assert solver.iteration_caps(3.0) == (1, 24)
+    res = solver.solve(small_qp(), deadline_s=clock.t + 3.15e-3)  # 3.05 ms at the solve
+    assert res.status != "deadline" and res.iterations > 0 and solver.n_solves == 1
+    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (1, 24)
+    assert solver.outer_iteration_time_ms is not None and solver.outer_iteration_time_ms < 4.0
 
 
 def test_the_iteration_times_are_measured_on_the_clock() -> None:

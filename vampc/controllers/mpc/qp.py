@@ -335,17 +335,25 @@ class ProxQPSolver:
         inner iteration), ``max_iter_in`` (inner iterations per outer one) is
         ``floor(time_left_ms / iteration_time_ms)``, each never more than its configured cap
         (:attr:`max_iterations`, :attr:`max_inner_iterations`), both caps while nothing is
-        measured; ``(0, 0)`` when the time is up or not one iteration fits. The estimates are
-        averages: a solve whose iterations are slower than usual may overrun by that much.
+        measured; ``(0, 0)`` when the time is up or not one inner iteration fits. The estimates
+        are averages: a solve whose iterations are slower than usual may overrun by that much.
+
+        ``max_iter`` is at least 1 whenever one inner iteration fits: the time of an outer
+        iteration varies tenfold (a cold or badly warm-started solve spends tens of inner
+        iterations in each, a warm one one or two), and the estimate is only updated by a solve
+        that runs, so a cap of 0 from one slow solve would refuse every later solve whose time
+        left is below that estimate (at N = 20 on the UR5, 50 of 51 steps "not run" after a
+        first solve of 5 outer iterations in 23 ms). One outer iteration of at most
+        ``max_iter_in`` inner ones stays within the time left by the inner estimate.
         """
         if time_left_ms <= 0.0:
             return 0, 0
         inner = self.iteration_time_ms
         outer = self.outer_iteration_time_ms or inner
-        return (
-            _fit(time_left_ms, outer, self.max_iterations),
-            _fit(time_left_ms, inner, self.max_inner_iterations),
-        )
+        max_iter_in = _fit(time_left_ms, inner, self.max_inner_iterations)
+        if max_iter_in == 0:
+            return 0, 0
+        return max(1, _fit(time_left_ms, outer, self.max_iterations)), max_iter_in
 
     def solve(
         self, problem: QPProblem, x0: FloatArray | None = None, *, deadline_s: float | None = None
