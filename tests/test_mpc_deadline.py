@@ -389,3 +389,18 @@ def test_a_bad_value_in_a_scenario_names_the_key(write_scenario) -> None:
     tiny = load_scenario(write_scenario({"controller.params.proposed.sqp.deadline_ms": 0.05}))
     ctrl = build_controller(tiny)
     assert isinstance(ctrl, ProposedMPC) and ctrl.params.sqp.deadline_ms == 0.05
+
+
+def test_the_work_after_the_qp_is_reserved_from_its_budget(ctx: ControllerContext) -> None:
+    stage = make_stage(ctx)
+    # 0.1 ms per clock reading: the step reads the clock once after its QP's end and once at its
+    # return, so the measured work after the QP is 0.1 ms, averaged with weight 1/4.
+    solver = SQPSolver(ctx, PROGRAMME, deadline_ms=1e3, clock=StepClock(1e-4))
+    assert solver.after_qp_ms == 0.0
+    solver.solve(stage)
+    assert solver.after_qp_ms == pytest.approx(0.25 * 0.1)
+    assert solver._qp_deadline(1.0) == pytest.approx(1.0 - 1e-3 * solver.after_qp_ms)
+    assert solver._qp_deadline(None) is None
+    free = SQPSolver(ctx, PROGRAMME, deadline_ms=None, clock=StepClock(1e-4))
+    free.solve(stage)
+    assert free.after_qp_ms == 0.0  # nothing measured without a deadline

@@ -64,6 +64,8 @@ __all__ = ["DEADLINE_CLOCKS", "SQPSolver"]
 
 FloatArray = NDArray[np.float64]
 
+# Weight of the newest measurement in SQPSolver.after_qp_ms (exponential average).
+_AFTER_QP_WEIGHT = 0.25
 #: The clocks ``SQPSettings.deadline_clock`` names, s.
 DEADLINE_CLOCKS: dict[str, Callable[[], float]] = {
     "thread_cpu": DEADLINE_CLOCK,
@@ -152,6 +154,10 @@ class SQPSolver:
             clock=clock,
         )
         self.clock = clock
+        #: Measured time from the end of the RTI step's QP to the step's return (the solution),
+        #: ms on :attr:`clock` (exponential average); reserved from the QP's share of the
+        #: deadline (docs/mpc.md, "Deadline").
+        self.after_qp_ms = 0.0
         self.qp.box_lower[:] = self._box_lower
         self.qp.box_upper[:] = self._box_upper
         self._lin = p.allocate()
@@ -371,7 +377,31 @@ class SQPSolver:
         res: SoftQPResult | None = None
         if deadline is None or self.clock() < deadline:
             self._build_qp(lin, stage)
-            res = self.qp.solve(initial_u=lin.u_flat, deadline_s=deadline)
+            res = self.qp.solve(initial_u=lin.u_flat, deadline_s=self._qp_deadline(deadline))
+        if deadline is None or res is None:
+            return self._rti_solution(lin, stage, u, res, start)
+        qp_end = self.clock()
+        solution = self._rti_solution(lin, stage, u, res, start)
+        # The work after the QP, reserved from the next steps' QP budgets (_qp_deadline).
+        self.after_qp_ms += _AFTER_QP_WEIGHT * (1e3 * (self.clock() - qp_end) - self.after_qp_ms)
+        return solution
+
+    def _qp_deadline(self, deadline: float | None) -> float | None:
+        """The time by which the QP must end: the step's deadline less the measured work after
+        the QP (:attr:`after_qp_ms`, building the solution), on :attr:`clock`, s."""
+        if deadline is None:
+            return None
+        return deadline - 1e-3 * self.after_qp_ms
+
+    def _rti_solution(
+        self,
+        lin: Linearisation,
+        stage: MPCStage,
+        u: FloatArray,
+        res: SoftQPResult | None,
+        start: float,
+    ) -> MPCSolution:
+        """The RTI step's solution from its QP result (None: not run, the deadline had passed)."""
         if res is None or res.deadline_hit:
             # Cut short (docs/mpc.md "Deadline"): the best plan that meets the hard rows.
             solution = self._deadline_solution(
