@@ -635,6 +635,18 @@ def _settings(qp: Any) -> None:
     s.initial_guess = proxqp.InitialGuess.WARM_START
 
 
+def _dense_solve(qp: Any, d: CondensedQP, *, first: bool) -> None:
+    """``init`` (first call) or ``update``, then a primal warm-started ``solve`` of ``d``."""
+    if first:
+        qp.init(d.H, d.g, None, None, d.C, d.l, d.u, d.box_lo, d.box_up, mu_in=MU_IN, rho=RHO)
+    else:
+        qp.update(
+            H=d.H, g=d.g, C=d.C, l=d.l, u=d.u, l_box=d.box_lo, u_box=d.box_up,
+            mu_in=MU_IN, rho=RHO,
+        )  # fmt: skip
+    qp.solve(d.x0, None, None)
+
+
 def time_dense(qps: list[CondensedQP]) -> tuple[np.ndarray, list[dict[str, Any]]]:
     n_u, r = qps[0].H.shape[0], qps[0].C.shape[0]
     qp = proxqp.dense.QP(n_u, 0, r, True, dense_backend=proxqp.dense.DenseBackend.PrimalDualLDLT)
@@ -642,21 +654,7 @@ def time_dense(qps: list[CondensedQP]) -> tuple[np.ndarray, list[dict[str, Any]]
     times, out = [], []
     for k, d in enumerate(qps):
         t0 = time.perf_counter()
-        if k == 0:
-            qp.init(d.H, d.g, None, None, d.C, d.l, d.u, d.box_lo, d.box_up, mu_in=MU_IN, rho=RHO)
-        else:
-            qp.update(
-                H=d.H,
-                g=d.g,
-                C=d.C,
-                l=d.l,
-                u=d.u,
-                l_box=d.box_lo,
-                u_box=d.box_up,
-                mu_in=MU_IN,
-                rho=RHO,
-            )
-        qp.solve(d.x0, None, None)
+        _dense_solve(qp, d, first=k == 0)
         times.append(time.perf_counter() - t0)
         res = qp.results
         out.append(
@@ -742,23 +740,7 @@ def run_case(
             None if u_prev is None else shift_plan(u_prev, stage.t_s - t_prev, prog.prediction_dt_s)
         )
         d = builder.build(stage, guess)
-        if k == 0:
-            dense.init(
-                d.H, d.g, None, None, d.C, d.l, d.u, d.box_lo, d.box_up, mu_in=MU_IN, rho=RHO
-            )
-        else:
-            dense.update(
-                H=d.H,
-                g=d.g,
-                C=d.C,
-                l=d.l,
-                u=d.u,
-                l_box=d.box_lo,
-                u_box=d.box_up,
-                mu_in=MU_IN,
-                rho=RHO,
-            )
-        dense.solve(d.x0, None, None)
+        _dense_solve(dense, d, first=k == 0)
         u_prev = np.array(dense.results.x).reshape(prog.control_horizon_steps, solver.n)
         t_prev = stage.t_s
         qps.append(d)
