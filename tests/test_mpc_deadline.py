@@ -16,7 +16,7 @@ from paper_case import DIRECTION, Q_START, paper_context, paper_features
 
 from vampc.controllers.base import ControllerContext, Observation, parse_params
 from vampc.controllers.mpc.controller import MPCControllerParams, ProposedMPC
-from vampc.controllers.mpc.problem import MPCProgramme, MPCStage, SQPSettings
+from vampc.controllers.mpc.problem import MPCProgramme, MPCStage, SQPSettings, shift_plan
 from vampc.controllers.mpc.qp import (
     DEADLINE_CLOCK,
     HARD_FEASIBILITY_TOL,
@@ -404,3 +404,28 @@ def test_the_work_after_the_qp_is_reserved_from_its_budget(ctx: ControllerContex
     free = SQPSolver(ctx, PROGRAMME, deadline_ms=None, clock=StepClock(1e-4))
     free.solve(stage)
     assert free.after_qp_ms == 0.0  # nothing measured without a deadline
+
+
+def test_a_solve_cut_short_hands_its_progress_to_the_next_call(ctx: ControllerContext) -> None:
+    stage = make_stage(ctx)
+    guess = np.full((5, 2), 7.0)  # outside the box: clipped, it misses the torque rows
+    solver = SQPSolver(ctx, PROGRAMME, clock=FrozenClock())
+    preset(solver.qp.hard_solver, outer_ms=1.0)  # 5 outer iterations: cut short
+    sol = solver.solve(stage, guess)
+    assert sol.status == "deadline" and sol.deadline_plan == "warm_start"
+    # The truncated QP's iterate (clipped to the box), not the returned plan, is where the
+    # next call starts: repeated calls from it converge, from the warm start they would not.
+    iterate = np.clip(solver.qp.hard_solver.qp.results.x, -5.0, 5.0).reshape(5, 2)
+    assert sol.continuation_u is not None
+    np.testing.assert_array_equal(sol.continuation_u, iterate)
+    assert not np.array_equal(sol.continuation_u, sol.u)
+    free = SQPSolver(ctx, PROGRAMME, deadline_ms=None).solve(stage)
+    assert free.continuation_u is None
+    # The controller shifts the continuation, not the plan, into the next call's guess.
+    guesses: list[np.ndarray | None] = []
+    ctrl = ProposedMPC(ctx, on_step=lambda step: guesses.append(step.initial_guess))
+    ctrl.step(observe(ctx, 0.0))
+    ctrl.solution = replace(ctrl.solution, continuation_u=sol.continuation_u)
+    ctrl.step(observe(ctx, 0.02))  # the next MPC call (50 Hz)
+    dt = ctrl.params.prediction_dt_s
+    np.testing.assert_array_equal(guesses[-1], shift_plan(sol.continuation_u, 0.02, dt))

@@ -368,10 +368,13 @@ class MPCController(Controller):
         )
         guess = None
         if self.solution is not None:
+            # A solve cut short by its deadline continues from the furthest point it reached.
+            last = self.solution.continuation_u
+            previous = self.solution.u if last is None else last
             guess = (
-                shift_plan(self.solution.u, t - self._solve_time_s, p.prediction_dt_s)
+                shift_plan(previous, t - self._solve_time_s, p.prediction_dt_s)
                 if p.warm_start_shift
-                else self.solution.u
+                else previous
             )
         sol = self.solution = self.solver.solve(stage, guess)
         u0 = sol.u[0].copy()

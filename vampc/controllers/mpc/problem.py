@@ -385,6 +385,10 @@ class MPCSolution:
             and force rows, linearised at the last guess, within
             :data:`~vampc.controllers.mpc.qp.HARD_FEASIBILITY_TOL`), else ``"warm_start"`` (the
             initial guess clipped to the box).
+        continuation_u: For a solve cut short, the point the next call should start from
+            (shifted), rad/s^2, shape (N_c, n): the furthest iterate it reached (the SQP's
+            guess, or the truncated QP's iterate), clipped to the box; None otherwise (start
+            from ``u``).
     """
 
     u: FloatArray
@@ -404,6 +408,7 @@ class MPCSolution:
     qp_solve_time_ms: float = 0.0
     deadline_hit: bool = False
     deadline_plan: str = ""
+    continuation_u: FloatArray | None = None
 
 
 @dataclass(frozen=True)

@@ -571,7 +571,14 @@ class SQPSolver:
                 status="deadline", iterations=0, solve_time_ms=0.0,
             )  # fmt: skip
             solution = self._linearised_solution(lin, stage, res, step)
-        return replace(solution, deadline_plan=name)
+        # The next call starts from the furthest point this one reached (the truncated QP's
+        # iterate, else the plan), so that a QP needing more than one budget's iterations gets
+        # them over successive calls instead of restarting from the same warm start each time.
+        progress = next((c for c in candidates if c is not None and np.all(np.isfinite(c))), plan)
+        continuation = np.clip(progress, self._box_lower, self._box_upper).reshape(
+            self.programme.control_horizon_steps, self.n
+        )
+        return replace(solution, deadline_plan=name, continuation_u=continuation)
 
     def _soft_violation(self, lin: Linearisation, plan: FloatArray) -> FloatArray:
         """Violation of each soft row by ``plan`` (0 on the hard rows), linearised at ``lin``."""
