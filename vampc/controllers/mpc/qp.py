@@ -232,17 +232,10 @@ class QPResult:
         return self.status == "solved"
 
 
-def _finite(values: FloatArray) -> FloatArray:
-    """``values`` clipped to ``[-INFINITY, INFINITY]`` (a new array; cheaper than np.clip)."""
-    out = np.minimum(values, INFINITY)
-    return np.maximum(out, -INFINITY, out=out)
-
-
-def _clip_finite(values: FloatArray, out: FloatArray | None = None) -> FloatArray:
-    """``values`` clipped to ``[-INFINITY, INFINITY]`` into ``out`` (default: in place)."""
-    if out is None:
-        out = values
-    np.minimum(values, INFINITY, out=out)
+def _finite(values: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """``values`` clipped to ``[-INFINITY, INFINITY]`` into ``out`` (default: a new array;
+    ``out=values`` clips in place; cheaper than np.clip)."""
+    out = np.minimum(values, INFINITY, out=out)
     return np.maximum(out, -INFINITY, out=out)
 
 
@@ -646,8 +639,9 @@ class SoftQP:
         inv[inv < self._min_row_norm] = 1.0
         np.divide(1.0, inv, out=inv)
         np.multiply(self.G, inv[:, None], out=h.C)
-        _clip_finite(np.multiply(self._bounds, inv, out=self._hard_bounds))  # h.l, h.u
-        _clip_finite(self._box, out=self._hard_box)  # h.l_box, h.u_box
+        scaled_bounds = np.multiply(self._bounds, inv, out=self._hard_bounds)  # h.l, h.u
+        _finite(scaled_bounds, out=scaled_bounds)
+        _finite(self._box, out=self._hard_box)  # h.l_box, h.u_box
         # h.H and h.g are self.H and self.g (no copy).
         n_u = self.n_u
         iterations = 0
