@@ -546,7 +546,7 @@ def _log_row(
 
 def _desired_features(scenario: Scenario, log: Log) -> FloatArray:
     """s_d at every logged time, px, (N, 2k) (the desired path seen by the camera)."""
-    return np.array([scenario.desired_features(t) for t in log.t_s])
+    return scenario.desired_features_at_times(log.t_s.tolist())
 
 
 def _true_features(

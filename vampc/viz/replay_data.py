@@ -95,7 +95,7 @@ class ReplayData:
         n_rows = t.size
         q0 = np.asarray(scenario.initial_q, dtype=float)
         s0 = scenario.features(q0)
-        s_d = np.array([scenario.desired_features(float(ti)) for ti in t])
+        s_d = scenario.desired_features_at_times(t.tolist())
         return cls(
             t_s=t,
             q=np.tile(q0, (n_rows, 1)),
