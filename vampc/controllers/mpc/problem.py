@@ -523,8 +523,9 @@ class SQPSettings:
             hundreds of ProxSuite iterations.
         qp_max_iterations: ProxSuite iteration cap per QP (of the elastic stage; the hard
             stage has its own, lower cap, :class:`~vampc.controllers.mpc.qp.SoftQP`).
-        deadline_ms: Wall-time budget of one MPC solve, ms (default 5, a quarter of the 20 ms
-            period at 50 Hz), or None (YAML ``null``) for no budget. The SQP checks the time
+        deadline_ms: Budget of one MPC solve, ms on the clock ``deadline_clock`` names
+            (default 5, a quarter of the 20 ms period at 50 Hz), or None (YAML ``null``) for no
+            budget. The SQP checks the time
             between its iterations and before the elastic stage, and caps each ProxSuite solve's
             iterations by the time left and the measured time per iteration; a solve cut short
             returns the best plan it has that meets the hard rows (or the shifted warm start)
