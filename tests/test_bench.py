@@ -99,8 +99,9 @@ def test_bare_qp_time_and_overhead_ratio(bench_result: dict) -> None:
 
 def test_deadline_misses_and_events_are_counts(bench_result: dict) -> None:
     r = bench_result
-    # The budget: sqp.deadline_ms, 5 ms by default (issue 10).
-    assert r["deadline_ms"] == 5.0 and r["deadline_source"] == "sqp.deadline_ms"
+    # No budget by default (sqp.deadline_ms null): the steps are checked against the period.
+    assert r["deadline_ms"] == pytest.approx(20.0)
+    assert r["deadline_source"] == "MPC period (sqp.deadline_ms is null)"
     for key, dist in (
         ("deadline_misses", r["in_loop_mpc_step_ms"]),
         ("deadline_misses_replay", r["mpc_step_ms"]["proxsuite"]),

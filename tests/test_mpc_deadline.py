@@ -233,7 +233,7 @@ def test_a_truncated_qp_returns_its_iterate_when_it_meets_the_hard_rows(
 ) -> None:
     stage = make_stage(ctx)
     for mode in ("rti", "sqp"):
-        solver = SQPSolver(ctx, PROGRAMME, mode=mode, clock=FrozenClock())
+        solver = SQPSolver(ctx, PROGRAMME, mode=mode, deadline_ms=5.0, clock=FrozenClock())
         # 5 ms on a frozen clock at 0.8 ms per iteration: 6 outer, 6 inner iterations.
         preset(solver.qp.hard_solver, outer_ms=0.8)
         sol = solver.solve(stage)
@@ -247,7 +247,7 @@ def test_a_truncated_qp_returns_its_iterate_when_it_meets_the_hard_rows(
 
 def test_else_the_warm_start_clipped_to_the_box(ctx: ControllerContext) -> None:
     stage = make_stage(ctx)
-    solver = SQPSolver(ctx, PROGRAMME, clock=FrozenClock())
+    solver = SQPSolver(ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
     preset(solver.qp.hard_solver, outer_ms=1.0)  # 5 iterations: the iterate misses the rows
     guess = np.full((5, 2), 7.0)  # outside the +-5 rad/s^2 box; clipped, it misses the torque rows
     assert hard_violation(solver, stage, np.full((5, 2), 5.0)) > HARD_FEASIBILITY_TOL
@@ -282,7 +282,7 @@ def test_a_truncated_elastic_stage_returns_a_hard_feasible_plan(
     # 1 or 2 outer iterations do not solve this elastic QP (4 do, with the primal proximal
     # weight of qp.py): the stage is cut short.
     for outer_iterations in (1, 2):
-        solver = SQPSolver(elastic_ctx, PROGRAMME, clock=FrozenClock())
+        solver = SQPSolver(elastic_ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
         per = 5.0 / outer_iterations
         preset(solver.qp.elastic_solver, outer_ms=per, inner_ms=per / 4)
         sol = solver.solve(stage, guess)
@@ -368,7 +368,7 @@ def test_a_run_with_a_tiny_budget_completes_and_logs_deadline_events() -> None:
 
 
 def test_the_parameter_is_parsed_and_checked() -> None:
-    assert SQPSettings().deadline_ms == 5.0
+    assert SQPSettings().deadline_ms is None  # off by default (docs/mpc.md, "Deadline")
     where = "controller.params.proposed"
     parsed = parse_params(MPCControllerParams, {"sqp": {"deadline_ms": 2}}, where=where)
     assert parsed.sqp.deadline_ms == 2.0
@@ -409,7 +409,7 @@ def test_the_work_after_the_qp_is_reserved_from_its_budget(ctx: ControllerContex
 def test_a_solve_cut_short_hands_its_progress_to_the_next_call(ctx: ControllerContext) -> None:
     stage = make_stage(ctx)
     guess = np.full((5, 2), 7.0)  # outside the box: clipped, it misses the torque rows
-    solver = SQPSolver(ctx, PROGRAMME, clock=FrozenClock())
+    solver = SQPSolver(ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
     preset(solver.qp.hard_solver, outer_ms=1.0)  # 5 outer iterations: cut short
     sol = solver.solve(stage, guess)
     assert sol.status == "deadline" and sol.deadline_plan == "warm_start"

@@ -388,7 +388,7 @@ class ControllerSelection:
         params: Parameters per controller name (see each controller's ``Params``; those of
             ``proposed``/``classical`` nest ``admittance`` and ``sqp``, docs/mpc.md; e.g.
             ``sqp.deadline_ms``, the MPC solve's budget per step, ms of the solver thread's CPU
-            time, default 5, ``null`` for none).
+            time, default ``null``: none).
     """
 
     name: str = "ibvs"

@@ -523,9 +523,12 @@ class SQPSettings:
             hundreds of ProxSuite iterations.
         qp_max_iterations: ProxSuite iteration cap per QP (of the elastic stage; the hard
             stage has its own, lower cap, :class:`~vampc.controllers.mpc.qp.SoftQP`).
-        deadline_ms: Budget of one MPC solve, ms on the clock ``deadline_clock`` names
-            (default 5, a quarter of the 20 ms period at 50 Hz), or None (YAML ``null``) for no
-            budget. The SQP checks the time
+        deadline_ms: Budget of one MPC solve, ms on the clock ``deadline_clock`` names (e.g.
+            5, a quarter of the 20 ms period at 50 Hz), or None (YAML ``null``, the default) for
+            no budget. Off by default: on made-up variants of the paper case (a 3x stiffer wall
+            at 6 N from another start; 0.05 N of force noise) a 5 ms budget let the true force
+            peak at 65-80 N and the command pass the torque limit by up to 2.7 N m, against
+            7.5-10.7 N and 0.19 N m without it (docs/mpc.md, "Deadline"). The SQP checks the time
             between its iterations and before the elastic stage, and caps each ProxSuite solve's
             iterations by the time left and the measured time per iteration; a solve cut short
             returns the best plan it has that meets the hard rows (or the shifted warm start)
@@ -546,7 +549,7 @@ class SQPSettings:
     armijo: Annotated[float, Field(strict=True, gt=0.0, lt=1.0)] = 1e-4
     qp_eps_abs: PositiveNum = 1e-6
     qp_max_iterations: PositiveInt = 1000
-    deadline_ms: PositiveNum | None = 5.0
+    deadline_ms: PositiveNum | None = None
     deadline_clock: Literal["thread_cpu", "wall"] = "thread_cpu"
 
 
