@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from paper_case import DIRECTION, Q_START, paper_context
@@ -101,7 +103,7 @@ def test_image_bounds_rows(setup) -> None:
 
 def test_force_limit_rows_and_their_deactivation(setup) -> None:
     _ctx, _prog, pred, stage = setup
-    force = ForceLimit(1e4, 6, pred.n_u)
+    force = ForceLimit(6, pred.n_u)
     lin = lin_at(pred, np.zeros(pred.n_u))
     rows = force.linearise(lin, stage)
     np.testing.assert_allclose(rows.value, 1e4 * lin.phi[1:])
@@ -117,13 +119,34 @@ def test_force_limit_rows_and_their_deactivation(setup) -> None:
     assert info.value.key == "k_fm_N_per_m"
 
 
+def test_force_limit_rows_use_the_stage_stiffness(setup) -> None:
+    """K phi <= F* + delta_f with the K of the stage's contact estimate (3x K_fm here)."""
+    ctx, _prog, _pred, stage = setup
+    prog = MPCProgramme(force_first_interval_times_s=(0.02, 0.04, 0.06, 0.08))
+    pred = Predictor(ctx.robot, ctx.features, ctx.environment, prog)
+    force = ForceLimit(6, pred.n_u, force_substep_schedule(prog))
+    pred.set_stage(replace(stage, initial_penetration_m=2e-4, contact_stiffness_N_per_m=3e4))
+    lin = lin_at(pred, np.tile([0.5, -0.5], 5))
+    assert lin.contact_stiffness_N_per_m == 3e4
+    rows = force.linearise(lin, stage)
+    np.testing.assert_allclose(rows.value[:6], 3e4 * lin.phi[1:])
+    np.testing.assert_allclose(rows.jacobian[:6], 3e4 * lin.dphi_du[1:])
+    np.testing.assert_allclose(rows.value[6:], 3e4 * lin.substep_phi)
+    np.testing.assert_allclose(rows.jacobian[6:], 3e4 * lin.substep_dphi_du)
+    # At rest with u = 0 the tool stays put: every row is 3e4 N/m x 0.2 mm = 6 N.
+    at_rest = replace(stage, dq0=np.zeros(2))
+    pred.set_stage(replace(at_rest, initial_penetration_m=2e-4, contact_stiffness_N_per_m=3e4))
+    rows = force.linearise(lin_at(pred, np.zeros(pred.n_u)), stage)
+    np.testing.assert_allclose(rows.value, 6.0, rtol=1e-12)
+
+
 def test_force_limit_rows_at_the_substeps(setup) -> None:
     ctx, _prog, _pred, stage = setup
     prog = MPCProgramme(force_first_interval_times_s=(0.02, 0.04, 0.06, 0.08))
     pred = Predictor(ctx.robot, ctx.features, ctx.environment, prog)
     sub = force_substep_schedule(prog)
     assert sub.count == 4 + 5  # the MPC times, then the midpoints of intervals 1 .. 5
-    force = ForceLimit(1e4, 6, pred.n_u, sub)
+    force = ForceLimit(6, pred.n_u, sub)
     assert force.n_rows == 6 + 9 and force.rows.soft.all()
     pred.set_stage(stage)
     lin = lin_at(pred, np.tile([0.5, -0.5], 5))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from paper_case import DIRECTION, Q_P1, Q_START, paper_features, paper_wall
@@ -150,6 +152,126 @@ def test_linearisation_matches_finite_differences_in_and_out_of_contact(
     # Free space (no contact anywhere).
     predictor.set_stage(stage_for(predictor.features, Q_START, np.array([0.2, -0.1])))
     _fd_check(predictor, u)
+
+
+LINEARISATION_ARRAYS = (
+    "u_flat", "u_steps", "q", "dq", "s", "ds_du", "ee_position_world", "phi", "dphi_du",
+    "force_N", "tau", "dtau_du", "substep_q", "substep_phi", "substep_dphi_du", "substep_force_N",
+)  # fmt: skip
+
+
+def with_contact(stage: MPCStage, phi0_m: float | None, stiffness_N_per_m: float | None):
+    """``stage`` carrying the controller's contact estimate (phi0, K)."""
+    return replace(stage, initial_penetration_m=phi0_m, contact_stiffness_N_per_m=stiffness_N_per_m)
+
+
+@pytest.mark.parametrize(
+    ("offset_m", "speed_m_s", "force_x_N"),
+    [(0.0006, 0.02, 6.0), (-0.002, 0.05, 0.0), (-0.004, 0.1, -0.3), (0.0, 0.0, 0.05)],
+    ids=["measured_contact", "near_wall", "negative_noise", "noise_only"],
+)
+def test_contact_estimate_defaults_are_bit_identical(
+    substep_predictor: Predictor,
+    two_link: RobotModel,
+    offset_m: float,
+    speed_m_s: float,
+    force_x_N: float,
+) -> None:
+    """Fields None = the stage's own phi0 and K_fm; set to those values = the same, bit for bit."""
+    p = substep_predictor
+    q0, dq0 = near_wall(two_link, offset_m, speed_m_s)
+    stage = stage_for(p.features, q0, dq0, force=(force_x_N, 0.1, 0.0))
+    # What the stage alone decides: measured F0 . d / K_fm in contact, else the model plane.
+    if force_x_N > 0.0:
+        phi0 = force_x_N / 1e4
+    else:
+        phi0 = paper_wall().planes[0].penetration_m(two_link.ee_position(q0))
+    u = 0.05 * np.array([0.7, -0.4, 0.3, 0.2, -0.5, 0.6, 0.1, -0.2, 0.4, 0.3])
+    p.set_stage(stage)
+    default = p.linearise(u, p.allocate())
+    assert p.initial_penetration_m == phi0 and p.contact_stiffness_N_per_m == 1e4
+    p.set_stage(with_contact(stage, phi0, 1e4))
+    given = p.linearise(u, p.allocate())
+    for name in LINEARISATION_ARRAYS:
+        np.testing.assert_array_equal(getattr(given, name), getattr(default, name), err_msg=name)
+    assert default.contact_stiffness_N_per_m == given.contact_stiffness_N_per_m == 1e4
+    assert default.has_force_model and given.has_force_model
+
+
+def test_predicted_force_scales_with_the_stage_stiffness(
+    substep_predictor: Predictor, two_link: RobotModel
+) -> None:
+    p = substep_predictor
+    q0, dq0 = near_wall(two_link, 0.0005, 0.02)
+    stage = stage_for(p.features, q0, dq0, force=(5.0, 0.0, 0.0))
+    u = 0.05 * np.array([0.7, -0.4, 0.3, 0.2, -0.5, 0.6, 0.1, -0.2, 0.4, 0.3])
+    lins = {}
+    for k in (1e4, 3e4):
+        p.set_stage(with_contact(stage, 4e-4, k))  # the same phi0 for both
+        lins[k] = p.linearise(u, p.allocate())
+    soft, stiff = lins[1e4], lins[3e4]
+    assert stiff.contact_stiffness_N_per_m == 3e4
+    np.testing.assert_array_equal(stiff.phi, soft.phi)  # the kinematics do not depend on K
+    np.testing.assert_allclose(stiff.phi[0], 4e-4)
+    assert np.all(soft.phi > 0.0), "in contact over the whole horizon"
+    np.testing.assert_allclose(stiff.force_N, 3.0 * soft.force_N, rtol=1e-12)
+    np.testing.assert_allclose(stiff.force_N, 3e4 * stiff.phi, rtol=1e-12)
+    np.testing.assert_allclose(stiff.substep_force_N, 3.0 * soft.substep_force_N, rtol=1e-12)
+    for i in range(6):  # Eq. 24 with f_i = 3e4 phi_i d, from the robot model
+        f_ee = 3e4 * stiff.phi[i] * DIRECTION
+        tau = two_link.inverse_dynamics(stiff.q[i], stiff.dq[i], stiff.u_steps[i], f_ee=f_ee)
+        np.testing.assert_allclose(stiff.tau[i], tau, atol=1e-9)
+    # Without a given phi0 the stage's stiffness also reads the measured force: F_0 = F0 . d.
+    p.set_stage(with_contact(stage, None, 3e4))
+    measured = p.linearise(u, p.allocate())
+    assert measured.phi[0] == pytest.approx(5.0 / 3e4, rel=1e-15)
+    assert measured.force_N[0] == pytest.approx(5.0, rel=1e-12)
+
+
+def test_given_initial_penetration_moves_the_force_onset(
+    predictor: Predictor, two_link: RobotModel
+) -> None:
+    q0, dq0 = near_wall(two_link, -0.002, 0.05)  # the model: 2 mm off the wall, 5 cm/s to it
+    u = np.zeros(predictor.n_u)
+    predictor.set_stage(stage_for(predictor.features, q0, dq0))
+    model = predictor.linearise(u, predictor.allocate())
+    predictor.set_stage(with_contact(stage_for(predictor.features, q0, dq0), 0.001, None))
+    estimate = predictor.linearise(u, predictor.allocate())  # the estimate: 1 mm inside
+    np.testing.assert_allclose(estimate.phi, model.phi + 0.003, atol=1e-15)
+    np.testing.assert_allclose(estimate.substep_phi, model.substep_phi + 0.003, atol=1e-15)
+    onset_model = int(np.argmax(model.force_N > 0.0))
+    assert model.force_N[0] == 0.0 and onset_model >= 1
+    assert estimate.force_N[0] == pytest.approx(10.0)  # 1e4 N/m x 1 mm, from the first step
+    # A measured force the estimate rejects (noise) does not mean contact: phi0 wins.
+    q_rest = near_wall(two_link, 0.0, 0.0)[0]
+    noisy = stage_for(predictor.features, q_rest, np.zeros(2), force=(0.05, 0.0, 0.0))
+    predictor.set_stage(noisy)
+    assert predictor.linearise(u, predictor.allocate()).force_N[0] == pytest.approx(0.05)
+    predictor.set_stage(with_contact(noisy, -0.01, None))
+    rejected = predictor.linearise(u, predictor.allocate())
+    np.testing.assert_allclose(rejected.phi, -0.01, atol=1e-12)  # at rest, u = 0
+    assert np.all(rejected.force_N == 0.0)
+    for i in range(6):  # no J^T f on the torques either
+        tau = two_link.inverse_dynamics(rejected.q[i], rejected.dq[i], rejected.u_steps[i])
+        np.testing.assert_allclose(rejected.tau[i], tau, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["predictor", "substep_predictor"])
+def test_linearisation_matches_finite_differences_with_a_stage_stiffness(
+    name: str, request: pytest.FixtureRequest, two_link: RobotModel
+) -> None:
+    p: Predictor = request.getfixturevalue(name)
+    q0, dq0 = near_wall(two_link, 0.0006, 0.02)
+    # 3x the programme's K_fm and a phi0 of its own: the K J^T d d^T J term of dtau/dq.
+    p.set_stage(with_contact(stage_for(p.features, q0, dq0, force=(6.0, 0, 0)), 4e-4, 3e4))
+    u = 0.05 * np.array([0.7, -0.4, 0.3, 0.2, -0.5, 0.6, 0.1, -0.2, 0.4, 0.3])
+    lin = p.linearise(u, p.allocate())
+    assert np.all(lin.phi[1:] > 1e-5), "all steps in contact (away from the max kink)"
+    _fd_check(p, u)
+    # Against the programme's stiffness the torque derivative differs by the 2 K_fm term.
+    p.set_stage(with_contact(stage_for(p.features, q0, dq0, force=(6.0, 0, 0)), 4e-4, 1e4))
+    default = p.linearise(u, p.allocate())
+    assert np.abs(lin.dtau_du - default.dtau_du).max() > 1e-3
 
 
 @pytest.mark.parametrize(("n_p", "n_c"), [(6, 5), (6, 6), (4, 1), (1, 1)])

@@ -400,6 +400,9 @@ def test_stage_and_plan_errors(two_link_ctx: ControllerContext) -> None:
     check_stage(replace(stage, force_upper_N=np.full(6, np.inf)), PROGRAMME)  # inf: no bound
     sub = force_substep_schedule(PROGRAMME).count
     check_stage(replace(stage, force_upper_substeps_N=np.full(sub, 0.5)), PROGRAMME)
+    # The controller's contact estimate: any finite phi0 (< 0: a distance), a stiffness > 0.
+    estimate = {"initial_penetration_m": -0.01, "contact_stiffness_N_per_m": np.float64(3e4)}
+    check_stage(replace(stage, **estimate), PROGRAMME, two_link_ctx)
     bad_stages = [
         ({"reference_features_px": np.zeros((5, 2))}, r"reference_features_px must have shape"),
         ({"reference_features_px": np.full((6, 2), np.nan)}, "reference_features_px must be fin"),
@@ -413,6 +416,16 @@ def test_stage_and_plan_errors(two_link_ctx: ControllerContext) -> None:
         ({"force_upper_substeps_N": [1.0]}, r"force_upper_substeps_N must have shape \(6,\)"),
         ({"force_upper_substeps_N": np.full(sub, np.nan)}, "force_upper_substeps_N must not be"),
         ({"t_s": np.nan}, "t_s must be finite"),
+        ({"initial_penetration_m": np.nan}, "initial_penetration_m must be a finite number"),
+        ({"initial_penetration_m": -np.inf}, "initial_penetration_m must be a finite number"),
+        ({"initial_penetration_m": "1e-3"}, "initial_penetration_m must be a finite number"),
+        (
+            {"contact_stiffness_N_per_m": 0.0},
+            "contact_stiffness_N_per_m must be a finite number > 0",
+        ),
+        ({"contact_stiffness_N_per_m": -1e4}, "contact_stiffness_N_per_m must be a finite number"),
+        ({"contact_stiffness_N_per_m": np.inf}, "contact_stiffness_N_per_m must be a finite numb"),
+        ({"contact_stiffness_N_per_m": True}, "contact_stiffness_N_per_m must be a finite number"),
     ]
     for change, match in bad_stages:
         with pytest.raises(ControllerError, match=match):

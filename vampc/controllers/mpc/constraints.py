@@ -317,17 +317,17 @@ class ImageBounds(MPCConstraint):
 
 
 class ForceLimit(MPCConstraint):
-    """F: ``K_fm phi <= F* + delta_f`` at the grid points and the sub-steps (Eq. 28), soft.
+    """F: ``K phi <= F* + delta_f`` at the grid points and the sub-steps (Eq. 28), soft.
 
     The smooth form of ``F <= F* + delta_f`` (docs/mpc.md). Rows ``0 .. N_p - 1`` are the grid
     points ``i = 1 .. N_p`` (bounds ``stage.force_upper_N``), rows ``N_p ..`` the force sub-steps
     of :func:`~vampc.controllers.mpc.substeps.force_substep_schedule` inside the intervals
     (bounds :func:`~vampc.controllers.mpc.substeps.force_substep_upper`). Rows are inactive
-    when no environment plane lies along the force direction.
+    when no environment plane lies along the force direction. ``K`` is the stiffness of the
+    linearisation's force model (``Linearisation.contact_stiffness_N_per_m``: the stage's
+    ``contact_stiffness_N_per_m``, else the programme's ``k_fm_N_per_m``).
 
     Args:
-        k_fm_N_per_m: K_fm, N/m (> 0, checked by
-            :class:`~vampc.controllers.mpc.problem.MPCProgramme`).
         horizon_steps: N_p.
         n_u: N_c n.
         substeps: The force sub-steps, or None for the grid points only.
@@ -337,7 +337,6 @@ class ForceLimit(MPCConstraint):
 
     def __init__(
         self,
-        k_fm_N_per_m: float,
         horizon_steps: int,
         n_u: int,
         substeps: ForceSubsteps | None = None,
@@ -345,7 +344,6 @@ class ForceLimit(MPCConstraint):
         self.substeps = substeps
         self.n_substeps = 0 if substeps is None else substeps.count
         super().__init__(horizon_steps + self.n_substeps, n_u, True)
-        self._k = float(k_fm_N_per_m)
         self._n_p = int(horizon_steps)
 
     def linearise(self, lin: Linearisation, stage: MPCStage) -> ConstraintRows:
@@ -356,7 +354,7 @@ class ForceLimit(MPCConstraint):
             rows.jacobian[:] = 0.0
             rows.upper[:] = np.inf
             return rows
-        n_p, k = self._n_p, self._k
+        n_p, k = self._n_p, lin.contact_stiffness_N_per_m
         np.multiply(lin.phi[1:], k, out=rows.value[:n_p])
         np.multiply(lin.dphi_du[1:], k, out=rows.jacobian[:n_p])
         rows.upper[:n_p] = stage.force_upper_N
@@ -488,7 +486,7 @@ def build_constraints(
     stack.append(ImageBounds(context.image_lower_px, context.image_upper_px, n_p, n_u))
     if programme.force_limit:
         substeps = force_substep_schedule(programme)
-        stack.append(ForceLimit(programme.k_fm_N_per_m, n_p, n_u, substeps))
+        stack.append(ForceLimit(n_p, n_u, substeps))
     stack.append(TerminalFeature(programme.terminal_tolerance_px, n_u))
     velocity = _per_joint(context.velocity_limit_rad_s, n, "velocity_limit_rad_s")
     stack.append(

@@ -17,7 +17,10 @@ The nonlinear terms are evaluated per SQP iteration at the predicted states by
 
 - features ``s_i = s0 + sigma(q_i) - sigma(q0)`` (docs/mpc.md) and ``ds_i/dU = J_s(q_i) S_q,i``;
 - the penetration ``phi_i = phi0 + d . (p(q_i) - p(q0))`` along the force direction ``d``, the
-  normal force ``F_i = K_fm max(0, phi_i)`` (Eq. 10 with K_M = K_D = 0) and ``dphi_i/dU``;
+  normal force ``F_i = K max(0, phi_i)`` (Eq. 10 with K_M = K_D = 0) and ``dphi_i/dU``, with
+  ``phi0`` and ``K`` the stage's (``MPCStage.initial_penetration_m`` and
+  ``contact_stiffness_N_per_m``, the controller's estimate of the contact) or, where the stage
+  leaves them None, ``phi0`` from the measured force or the model plane and ``K = K_fm``;
 - the same penetration at the force sub-steps ``tau_k = i dt + theta`` inside the intervals
   (:func:`force_substep_schedule`), at the exact constant-acceleration state
   ``q(tau_k) = q_i + theta dq_i + theta^2/2 u_i = q0 + tau_k dq0 + S_q(tau_k) U`` (linear in U,
@@ -33,7 +36,7 @@ The nonlinear terms are evaluated per SQP iteration at the predicted states by
   ``J(q)^T f`` for a world-fixed ``f`` is the Hessian of the potential ``f . p(q)``; it is
   computed exactly as the generalised-gravity derivative of an auxiliary model that carries a
   unit point mass at the tool point under the "gravity" ``-f`` (so that ``G_aux = J^T f``), plus
-  ``K_fm J^T d d^T J`` for the dependence of ``f_i`` on ``q_i`` while in contact.
+  ``K J^T d d^T J`` for the dependence of ``f_i`` on ``q_i`` while in contact.
 """
 
 from __future__ import annotations
@@ -194,14 +197,17 @@ class Linearisation:
         ee_position_world: p(q_i), m, shape (N_p + 1, 3).
         phi: Predicted penetration along d, m, shape (N_p + 1,) (-inf rows if no force model).
         dphi_du: dphi_i/dU, m per rad/s^2, shape (N_p + 1, nU).
-        force_N: F_i = K_fm max(0, phi_i), N, shape (N_p + 1,).
+        force_N: F_i = K max(0, phi_i), N, shape (N_p + 1,).
         tau: Torques of the T rows, N m, shape (N_p, n).
         dtau_du: dtau_i/dU, N m per rad/s^2, shape (N_p, n, nU).
         substep_q: q(tau_k) at the force sub-steps, rad, shape (n_sub, n).
         substep_phi: Penetration at the sub-steps, m, shape (n_sub,) (-inf if no force model).
         substep_dphi_du: dphi(tau_k)/dU, m per rad/s^2, shape (n_sub, nU).
-        substep_force_N: K_fm max(0, phi(tau_k)), N, shape (n_sub,).
+        substep_force_N: K max(0, phi(tau_k)), N, shape (n_sub,).
         has_force_model: True if an environment plane lies along the force direction.
+        contact_stiffness_N_per_m: K, the stiffness of the force model of this linearisation,
+            N/m (the stage's ``contact_stiffness_N_per_m``, else the programme's K_fm); the
+            force rows (Eq. 28) read it.
     """
 
     u_flat: FloatArray
@@ -221,6 +227,7 @@ class Linearisation:
     substep_dphi_du: FloatArray
     substep_force_N: FloatArray
     has_force_model: bool = False
+    contact_stiffness_N_per_m: float = 0.0
 
     @classmethod
     def allocate(
@@ -279,7 +286,7 @@ class Predictor:
         robot: The controller's robot model.
         features: The controller's feature model (its points, frame and camera).
         environment: The controller's environment model (planes).
-        programme: The programme (horizons, dt, K_fm).
+        programme: The programme (horizons, dt, the default stiffness K_fm).
 
     Raises:
         ControllerError: If the horizons or the step are invalid, or the feature model is not
@@ -308,6 +315,7 @@ class Predictor:
         self.horizon_steps = n_p
         self.control_horizon_steps = n_c
         self.n_u = n_c * n
+        #: The programme's K_fm, N/m: the stiffness of a stage that does not carry its own.
         self.k_fm_N_per_m = float(programme.k_fm_N_per_m)
         #: The force sub-steps (empty without family F: nobody needs their kinematics).
         self.substeps = force_substep_schedule(programme)
@@ -335,6 +343,8 @@ class Predictor:
         self._plane: ContactPlane | None = None
         self._measured_normal_force_N = 0.0
         self._phi0 = -np.inf
+        self._given_phi0: float | None = None  # the stage's initial_penetration_m
+        self._stiffness = self.k_fm_N_per_m  # K of the current stage, N/m
         self._stage_set = False
 
         # Scratch for one linearise call, per predicted state 0 .. N_p.
@@ -407,13 +417,20 @@ class Predictor:
         """phi0 of the last linearisation, m (-inf without a force model)."""
         return self._phi0
 
+    @property
+    def contact_stiffness_N_per_m(self) -> float:
+        """K of the current stage's force model, N/m (the stage's, else the programme's K_fm)."""
+        return self._stiffness
+
     def set_stage(self, stage: MPCStage) -> None:
         """Store the measured state of one MPC call (docs/mpc.md, "Prediction model").
 
-        Finds the contact plane along ``d`` (:func:`find_contact_plane`). ``phi0`` is
-        ``F0 . d / K_fm`` in contact (``F0 . d > 0``, measured), else the model's
-        ``penetration_m(p(q0))``; ``sigma(q0)`` and ``p(q0)`` are evaluated with state 0 of each
-        :meth:`linearise` (``q_0 = q0`` for every U).
+        Finds the contact plane along ``d`` (:func:`find_contact_plane`). The force model's
+        stiffness ``K`` is ``stage.contact_stiffness_N_per_m``, or the programme's K_fm if None.
+        ``phi0`` is ``stage.initial_penetration_m``; if None, ``F0 . d / K`` in contact
+        (``F0 . d > 0``, measured), else the model's ``penetration_m(p(q0))``. ``sigma(q0)`` and
+        ``p(q0)`` are evaluated with state 0 of each :meth:`linearise` (``q_0 = q0`` for every
+        U).
 
         The stage is not checked (the controller builds it correct by construction; see
         :func:`~vampc.controllers.mpc.problem.check_stage` for a stage built by hand).
@@ -438,6 +455,10 @@ class Predictor:
         else:
             self._direction[:] = 0.0
             self._measured_normal_force_N = 0.0
+        stiffness = stage.contact_stiffness_N_per_m
+        self._stiffness = self.k_fm_N_per_m if stiffness is None else float(stiffness)
+        phi0 = stage.initial_penetration_m
+        self._given_phi0 = None if phi0 is None else float(phi0)
         self._stage_set = True
 
     def linearise(self, u_flat: FloatArray, out: Linearisation) -> Linearisation:
@@ -532,11 +553,13 @@ class Predictor:
     def _force(self, u_flat: FloatArray, out: Linearisation) -> None:
         """Force along d (Eq. 10 with K_M = K_D = 0) at the grid and the sub-steps, and J^T f.
 
-        ``phi_i = phi0 + d . (p_i - p_0)``, ``F_i = K_fm max(0, phi_i)``; in contact, ``+ J^T f_i``
-        on the torques (Eq. 24) and its derivative on ``dtau/dq``.
+        ``phi_i = phi0 + d . (p_i - p_0)``, ``F_i = K max(0, phi_i)`` (``phi0`` and ``K`` from
+        :meth:`set_stage`); in contact, ``+ J^T f_i`` on the torques (Eq. 24) and its derivative
+        on ``dtau/dq``.
         """
         plane = self._plane
         out.has_force_model = plane is not None
+        out.contact_stiffness_N_per_m = self._stiffness
         if plane is None:
             self._phi0 = -np.inf
             out.phi[:] = -np.inf
@@ -552,8 +575,10 @@ class Predictor:
         q, tau, dtau_dq = out.q, out.tau, self._dtau_dq
         ee_pos = out.ee_position_world
         d = self._direction
-        k = self.k_fm_N_per_m
-        if self._measured_normal_force_N > 0.0:
+        k = self._stiffness
+        if self._given_phi0 is not None:
+            self._phi0 = self._given_phi0
+        elif self._measured_normal_force_N > 0.0:
             self._phi0 = self._measured_normal_force_N / k
         else:
             self._phi0 = plane.penetration_m(ee_pos[0])
@@ -627,7 +652,7 @@ class Predictor:
             self._sub_jp_d[:, None, :], mats.substep_q_from_u, out=out.substep_dphi_du[:, None, :]
         )
         np.maximum(out.substep_phi, 0.0, out=out.substep_force_N)
-        out.substep_force_N *= self.k_fm_N_per_m
+        out.substep_force_N *= self._stiffness
 
     def _store_extra_frames(self, i: int) -> None:
         """Placement and Jacobian of the points' frame and the camera mount at state i."""

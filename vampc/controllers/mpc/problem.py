@@ -341,6 +341,16 @@ class MPCStage:
         force_upper_substeps_N: F* + delta_f at the force sub-steps (``t +
             force_substep_schedule(programme).time_s``), N, shape (n_sub,); None: each sub-step
             takes the bound of the grid point that ends its interval (:func:`force_substep_upper`).
+        initial_penetration_m: phi0, the penetration along d at the call, m (> 0 inside the wall,
+            < 0 the distance to it), finite: the controller's estimate of the contact (e.g. from
+            a filtered force and the model's penetration). None: decided from this stage alone,
+            ``F0 . d / K`` if the measured ``F0 . d > 0``, else the model plane's
+            ``penetration_m(p(q0))`` (docs/mpc.md, "Prediction model"). Unused when no
+            environment plane lies along d.
+        contact_stiffness_N_per_m: K, the stiffness of the force model ``F = K max(0, phi)`` for
+            this call, N/m (finite, > 0), e.g. an online estimate of the wall's stiffness; it
+            also converts a measured force into phi0 when ``initial_penetration_m`` is None.
+            None: the programme's ``k_fm_N_per_m``.
     """
 
     t_s: float
@@ -352,6 +362,8 @@ class MPCStage:
     reference_features_px: FloatArray
     force_upper_N: FloatArray
     force_upper_substeps_N: FloatArray | None = None
+    initial_penetration_m: float | None = None
+    contact_stiffness_N_per_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -570,7 +582,9 @@ def check_stage(
 
     Raises:
         ControllerError: Naming the first field of the stage with a wrong shape or a non-finite
-            value (NaN force bounds; +-inf force bounds mean no bound and are allowed).
+            value (NaN force bounds; +-inf force bounds mean no bound and are allowed), a
+            non-finite ``initial_penetration_m``, or a ``contact_stiffness_N_per_m`` that is not
+            a finite number > 0.
     """
     if context is not None:
         n, m = int(context.robot.n), int(context.features.dim)
@@ -600,3 +614,21 @@ def check_stage(
             raise ControllerError(f"MPC stage: {name} must be finite, got {arr.tolist()}")
         if not finite and np.any(np.isnan(arr)):
             raise ControllerError(f"MPC stage: {name} must not be NaN, got {arr.tolist()}")
+    phi0 = stage.initial_penetration_m
+    if phi0 is not None and not _is_finite_number(phi0):
+        raise ControllerError(
+            f"MPC stage: initial_penetration_m must be a finite number (m) or None, got {phi0!r}"
+        )
+    stiffness = stage.contact_stiffness_N_per_m
+    if stiffness is not None and not (_is_finite_number(stiffness) and float(stiffness) > 0.0):
+        raise ControllerError(
+            "MPC stage: contact_stiffness_N_per_m must be a finite number > 0 (N/m) or None, "
+            f"got {stiffness!r}"
+        )
+
+
+def _is_finite_number(value: object) -> bool:
+    """True for a real, finite number (not a bool, not an array)."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        return False
+    return math.isfinite(float(value))

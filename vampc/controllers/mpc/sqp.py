@@ -661,7 +661,7 @@ class SQPSolver:
         s_pred += lin.s
         tau = lin.dtau_du @ step
         tau += lin.tau
-        k = self.programme.k_fm_N_per_m
+        k = lin.contact_stiffness_N_per_m
         if lin.has_force_model:
             force = lin.dphi_du @ step
             force += lin.phi
