@@ -157,6 +157,26 @@ def _stage(context: ControllerContext, state: _State, horizon_steps: int = 6) ->
     )
 
 
+#: Stages carrying the controller's estimate of the contact (MPCStage.initial_penetration_m,
+#: contact_stiffness_N_per_m) instead of the measured force and K_fm: (state, phi0 m, K N/m).
+ESTIMATE_CASES = (
+    ("contact_push", 2e-4, 3e4),  # a 3x stiffer wall, 6 N estimated against 5 N measured
+    ("contact_release", 5e-4, 3e3),  # a softer one (x 0.3), 1.5 N estimated
+    ("contact_slide", None, 3e4),  # the stiffness alone: phi0 = 10 N / K
+    ("approach_wall", 0.001, None),  # believed 1 mm inside where the model is 5 mm off
+    ("approach_braking", -0.05, 2e4),  # free space, the estimate nearer than the model
+)
+
+
+def _estimate_stage(context: ControllerContext, case: tuple) -> MPCStage:
+    name, phi0, stiffness = case
+    return dataclasses.replace(
+        _stage(context, STATES[name]),
+        initial_penetration_m=phi0,
+        contact_stiffness_N_per_m=stiffness,
+    )
+
+
 def _rest_stage(features: PointFeatures, q0: np.ndarray, reference_px: np.ndarray) -> MPCStage:
     """A stage at t = 0 at rest out of contact, holding ``reference_px`` over 6 steps."""
     return MPCStage(
@@ -183,7 +203,11 @@ def _check_consistent(context: ControllerContext, stage: MPCStage, sol: MPCSolut
     dt = 0.1
     plane = context.environment.planes[0]
     f0 = float(stage.force_world_N @ DIRECTION_X)
-    phi0 = f0 / K_FM if f0 > 0.0 else plane.penetration_m(robot.ee_position(stage.q0))
+    k = K_FM if stage.contact_stiffness_N_per_m is None else stage.contact_stiffness_N_per_m
+    if stage.initial_penetration_m is not None:  # the controller's estimate of the contact
+        phi0 = stage.initial_penetration_m
+    else:
+        phi0 = f0 / k if f0 > 0.0 else plane.penetration_m(robot.ee_position(stage.q0))
     p0 = robot.ee_position(stage.q0)
     q, dq = stage.q0.copy(), stage.dq0.copy()
     sigma0 = features.features(stage.q0)
@@ -193,7 +217,7 @@ def _check_consistent(context: ControllerContext, stage: MPCStage, sol: MPCSolut
         s = stage.features_px + features.features(q) - sigma0
         np.testing.assert_allclose(sol.s_pred[i], s, atol=1e-7)
         phi = phi0 + DIRECTION_X @ (robot.ee_position(q) - p0)
-        force = K_FM * max(0.0, phi)
+        force = k * max(0.0, phi)
         np.testing.assert_allclose(sol.force_pred[i], force, atol=1e-6)
         if i == n_p:
             break
@@ -225,6 +249,30 @@ def test_ipopt_two_link_states(
         assert evaluation.merit > evaluation.cost
     else:
         assert all(v < 1e-6 for v in sol.active_slacks.values())
+
+
+@pytest.mark.parametrize("case", ESTIMATE_CASES, ids=lambda c: c[0])
+def test_ipopt_uses_the_stage_contact_estimate(
+    case: tuple, two_link_context: ControllerContext, ipopt_two_link: IpoptSolver
+):
+    """phi0 and K are NLP parameters: the same NLP (built once) solves stages of any estimate."""
+    stage = _estimate_stage(two_link_context, case)
+    ipopt_two_link.reset()
+    sol = ipopt_two_link.solve(stage)
+    assert sol.converged, sol.status
+    _check_consistent(two_link_context, stage, sol)  # F_i = K max(0, phi0 + d . (p_i - p_0))
+    name, phi0, stiffness = case
+    if phi0 is not None and phi0 > 0.0:
+        assert sol.force_pred[0] == pytest.approx((stiffness or K_FM) * phi0, rel=1e-12)
+    if name in ("contact_push", "contact_release"):  # the force rows active at the new K
+        upper = STATES[name].force_upper_N
+        assert sol.force_pred[1:].max() == pytest.approx(upper, abs=1e-6)
+    if name.startswith("approach"):  # the plan stops where the estimate puts the wall
+        robot, state = two_link_context.robot, STATES[name]
+        shift_m = phi0 - (state.x_m - 1.5)  # the estimate's phi0 - the model's (wall x = 1.5 m)
+        stop_x_m = 1.5 + state.force_upper_N / (stiffness or K_FM) - shift_m
+        tip_x_m = max(robot.ee_position(q)[0] for q in sol.q_pred[1:])
+        assert tip_x_m == pytest.approx(stop_x_m, abs=1e-6)
 
 
 def test_ipopt_active_constraints(
@@ -396,6 +444,23 @@ def test_evaluations_agree(
             assert mine.violations[family] == pytest.approx(
                 theirs.violations.get(family, 0.0), abs=1e-7
             ), family
+
+
+@pytest.mark.parametrize("case", ESTIMATE_CASES, ids=lambda c: c[0])
+def test_sqp_matches_ipopt_with_a_contact_estimate(
+    case: tuple,
+    two_link_context: ControllerContext,
+    programme: MPCProgramme,
+    ipopt_two_link: IpoptSolver,
+):
+    """Both solvers take the stage's phi0 and K: same optimum, same exact evaluations."""
+    stage = _estimate_stage(two_link_context, case)
+    sqp_solver = _sqp(two_link_context, programme)
+    _compare(sqp_solver, ipopt_two_link, stage)
+    u = np.random.default_rng(1).uniform(-6.0, 6.0, (5, 2))
+    mine, theirs = ipopt_two_link.evaluate(stage, u), sqp_solver.evaluate(stage, u)
+    assert mine.merit == pytest.approx(theirs.merit, rel=1e-9)
+    assert mine.violations["force"] == pytest.approx(theirs.violations["force"], abs=1e-7)
 
 
 @pytest.mark.parametrize("state", TWO_LINK_STATES, ids=lambda s: s.name)

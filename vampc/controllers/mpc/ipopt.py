@@ -11,18 +11,21 @@ the same URDF):
   L1 penalty at the optimum since at most one side is violated);
 - prediction (Eq. 23, exact for piecewise-constant accelerations): ``q_{i+1} = q_i + dt dq_i +
   dt^2/2 u_i``, ``dq_{i+1} = dq_i + dt u_i``, ``s_i = s0 + sigma(q_i) - sigma(q0)``, penetration
-  ``phi_i = phi0 + d . (p(q_i) - p(q0))`` and ``F_i = K_fm max(0, phi_i)``;
+  ``phi_i = phi0 + d . (p(q_i) - p(q0))`` and ``F_i = K max(0, phi_i)`` (``phi0`` and ``K``
+  the stage's ``initial_penetration_m`` and ``contact_stiffness_N_per_m``, or where None the
+  measured or model penetration and the programme's ``k_fm_N_per_m``, as in the predictor);
 - cost (Eq. 21): ``sum_{i=1}^{N_p} q_x |s_i - s_r,i|^2 + sum_{i<N_c} q_u |u_i|^2`` plus
   ``rho sum(slacks)``;
 - hard rows: the acceleration box (Eq. 22b, 30; as variable bounds) and the torque rows of step 0
   (Eq. 24-25, ``M u + C dq + G + J^T f`` within ``+-(T_max - m_T)``); soft rows: torque at steps
-  ``i >= 1`` (if ``soft_torque_beyond_first``), image bounds (Eq. 27), force ``K_fm phi <= F* +
+  ``i >= 1`` (if ``soft_torque_beyond_first``), image bounds (Eq. 27), force ``K phi <= F* +
   delta_f`` (Eq. 28) at the grid points and at the force sub-steps ``i dt + theta`` inside the
   intervals (state ``q_i + theta dq_i + theta^2/2 u_i``, exact), terminal
   ``sqrt(e^T e + 1e-12) <= delta_tc`` (Eq. 26), joint position and velocity limits (Eq. 22c).
 
 The ``nlpsol('ipopt')`` is built once, in the constructor: the measured state, the force
-direction, the initial penetration and the feature references are its parameters ``p``; the
+direction, the initial penetration, the contact stiffness and the feature references are its
+parameters ``p`` (so a stage's own ``phi0`` and ``K`` need no rebuild); the
 per-step and per-sub-step force bounds are its constraint bounds. Each solve warm-starts the
 primal point and the multipliers from the previous solution. CasADi is imported lazily (only
 this module and ``vampc/controllers/mpc/casadi_model.py`` import it).
@@ -197,18 +200,19 @@ class IpoptSolver:
         prog = self.programme
         n, m, n_p, n_c = self.n, self.m, self.horizon_steps, self.control_horizon_steps
         dt = float(prog.prediction_dt_s)
-        k_fm = float(prog.k_fm_N_per_m)
         robot_cs, features_cs = self._robot_cs, self._features_cs
 
-        # Parameters p = (q0, dq0, s0, d, phi0, has_force, s_r,1 .. s_r,N_p).
+        # Parameters p = (q0, dq0, s0, d, phi0, has_force, K, s_r,1 .. s_r,N_p).
         q0, dq0 = cs.SX.sym("q0", n), cs.SX.sym("dq0", n)
         s0 = cs.SX.sym("s0", m)
         direction = cs.SX.sym("d", 3)
         phi0 = cs.SX.sym("phi0")
         has_force = cs.SX.sym("has_force")
+        stiffness = cs.SX.sym("stiffness")  # the stiffness K of the force model, N/m
         s_ref = cs.SX.sym("s_ref", m, n_p)  # column i-1 = s_r,i
-        p = cs.vertcat(q0, dq0, s0, direction, phi0, has_force, cs.vec(s_ref))
+        p = cs.vertcat(q0, dq0, s0, direction, phi0, has_force, stiffness, cs.vec(s_ref))
         self._n_params = int(p.numel())
+        self._stiffness_index = 2 * n + m + 5  # K in p
 
         u_all = cs.SX.sym("U", n, n_c)  # column i = u_i
         inputs = [u_all[:, min(i, n_c - 1)] for i in range(n_p)]  # u_i = u_{N_c-1}, i >= N_c
@@ -225,14 +229,16 @@ class IpoptSolver:
             phi0 + cs.dot(direction, robot_cs.ee_position(q_pred[i]) - p0)
             for i in range(1, n_p + 1)
         ]
-        force = [has_force * k_fm * cs.fmax(0.0, phi_i) for phi_i in phi]  # Eq. 10, K_M = K_D = 0
+        force = [
+            has_force * stiffness * cs.fmax(0.0, phi_i) for phi_i in phi
+        ]  # Eq. 10, K_M = K_D = 0
         # Force sub-steps: the exact state inside interval i, theta after its start.
         phi_sub = []
         for i, theta in zip(self.substeps.interval, self.substeps.offset_s, strict=True):
             i, theta = int(i), float(theta)
             q_sub = q_pred[i] + theta * dq_pred[i] + 0.5 * theta**2 * inputs[i]
             phi_sub.append(phi0 + cs.dot(direction, robot_cs.ee_position(q_sub) - p0))
-        force_sub = [has_force * k_fm * cs.fmax(0.0, phi_k) for phi_k in phi_sub]
+        force_sub = [has_force * stiffness * cs.fmax(0.0, phi_k) for phi_k in phi_sub]
         torque = [
             robot_cs.mass_matrix(q_pred[i]) @ inputs[i]
             + robot_cs.nonlinear_effects(q_pred[i], dq_pred[i])
@@ -297,10 +303,10 @@ class IpoptSolver:
         for i in range(1, n_p + 1):  # I (Eq. 27)
             add_soft("image", s_pred[i], self._s_lower, self._s_upper)
         force_g_rows: list[int] = []
-        if prog.force_limit:  # F (Eq. 28) as K_fm phi_i <= F* + delta_f; bound set per solve
+        if prog.force_limit:  # F (Eq. 28) as K phi_i <= F* + delta_f; bound set per solve
             for phi_k in phi[1:] + phi_sub:  # grid points, then sub-steps (constraints.py)
                 force_g_rows.append(len(g))
-                add_soft("force", k_fm * phi_k, np.array([-math.inf]), np.array([0.0]))
+                add_soft("force", stiffness * phi_k, np.array([-math.inf]), np.array([0.0]))
         add_soft(  # E (Eq. 26)
             "terminal",
             terminal_norm,
@@ -464,6 +470,7 @@ class IpoptSolver:
                 f"u must have shape {(self.control_horizon_steps, self.n)}, got {plan.shape}"
             )
         p, _, ubg = self._parameters(stage)
+        stiffness = float(p[self._stiffness_index])
         q, dq, s, phi, _, torque, terminal_px, cost_dm, phi_sub, _ = (
             np.array(v) for v in self._trajectory(plan.ravel(), p)
         )
@@ -490,7 +497,7 @@ class IpoptSolver:
         if prog.force_limit and self._force_g_rows.size:
             upper = ubg[self._force_g_rows]
             phi_rows = np.concatenate([phi.ravel()[1:], phi_sub.ravel()])
-            violations["force"] = np.maximum(0.0, prog.k_fm_N_per_m * phi_rows - upper)
+            violations["force"] = np.maximum(0.0, stiffness * phi_rows - upper)
         maxima = {
             family: float(violations[family].max(initial=0.0)) if family in violations else 0.0
             for family in CONSTRAINT_FAMILIES
@@ -526,18 +533,32 @@ class IpoptSolver:
             find_contact_plane(self.context.environment, direction / norm) if norm > 1e-12 else None
         )
         has_force = plane is not None
+        stiffness = (
+            float(self.programme.k_fm_N_per_m)
+            if stage.contact_stiffness_N_per_m is None
+            else float(stage.contact_stiffness_N_per_m)
+        )
         if plane is not None:
             direction = direction / norm
             measured = float(force0 @ direction)
-            if measured > 0.0:  # in contact: the measured penetration
-                phi0 = measured / self.programme.k_fm_N_per_m
+            if stage.initial_penetration_m is not None:  # the controller's estimate
+                phi0 = float(stage.initial_penetration_m)
+            elif measured > 0.0:  # in contact: the measured penetration
+                phi0 = measured / stiffness
             else:  # model: minus the distance to the wall
                 phi0 = plane.penetration_m(self.context.robot.ee_position(q0))
         else:
             direction = np.zeros(3)
             phi0 = 0.0
         p = np.concatenate(
-            [q0, dq0, s0, direction, [phi0, 1.0 if has_force else 0.0], s_ref.ravel()]
+            [
+                q0,
+                dq0,
+                s0,
+                direction,
+                [phi0, 1.0 if has_force else 0.0, stiffness],
+                s_ref.ravel(),
+            ]
         )  # s_ref.ravel() of (N_p, m) row-major == vec of the (m, N_p) symbol
         ubg = self._ubg.copy()
         if self._force_g_rows.size:
