@@ -12,7 +12,7 @@ import pytest
 
 from vampc.analysis.metrics import METRIC_DESCRIPTIONS, compute_metrics, image_error_px
 from vampc.model.references import ForceCommand
-from vampc.scenario.schema import MetricsConfig
+from vampc.scenario.schema import ControllerModelConfig, MetricsConfig
 from vampc.sim.loop import Log
 
 DT = 0.125  # exact in binary: t = 0, 0.125, ..., 5.0
@@ -38,7 +38,8 @@ def scenario_stub(
     )
     return SimpleNamespace(
         config=SimpleNamespace(
-            metrics=MetricsConfig(convergence_tolerance_px=tolerance_px, approach_phase="approach")
+            metrics=MetricsConfig(convergence_tolerance_px=tolerance_px, approach_phase="approach"),
+            controller_model=ControllerModelConfig(),
         ),
         force_command=ForceCommand((1.0, 0.0, 0.0), segments),
         robot=SimpleNamespace(limits=limits),

@@ -224,8 +224,8 @@ def build_peer_problem(
         The problem; the torque box is also set as control bounds (``u_lb``, ``u_ub``, read by
         BoxFDDP).
     """
-    robot = scenario.robot
     context = controller_context(scenario)
+    robot = context.robot  # the controller's model (scenario.controller_robot)
     model = robot.model
     state = crocoddyl.StateMultibody(model)
     actuation = crocoddyl.ActuationModelFull(state)

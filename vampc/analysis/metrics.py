@@ -41,6 +41,8 @@ METRIC_DESCRIPTIONS: dict[str, str] = {
     "one)",
     "fault_events": "number of injected-fault events per kind (camera_frame_dropped, "
     "feature_lost, feature_regained, force_sensor_dropout, force_sensor_recovered)",
+    "model_mismatch": "the scenario's controller_model keys that differ from their defaults, by "
+    "section ({} : the controller had the true models; docs/scenarios.md, 'Model mismatch')",
 }
 
 
@@ -152,6 +154,7 @@ def compute_metrics(log: Log, scenario: Scenario) -> dict[str, Any]:
             None if stop is None else {"time_s": float(stop["t_s"]), "reason": str(stop["reason"])}
         ),
         "fault_events": fault_events,
+        "model_mismatch": scenario.config.controller_model.summary(),
     }
 
 

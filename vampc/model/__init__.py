@@ -8,4 +8,5 @@ later stage. Modules:
 - :mod:`vampc.model.features`: point features, their Jacobian and drift (Eq. 5-8).
 - :mod:`vampc.model.contact`: unilateral spring-damper planes (Eq. 10).
 - :mod:`vampc.model.references`: desired path and force command (Eq. 31).
+- :mod:`vampc.model.mismatch`: the controller's models made off the truth's (model mismatch).
 """

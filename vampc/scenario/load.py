@@ -6,6 +6,11 @@
 model parts. The simulator builds its own plant robot (:meth:`Scenario.build_robot`) and its
 seeded sensors (:mod:`vampc.sim.sensors`) for each run, so that the same scenario and seed give
 the same log bit for bit.
+
+The models built from ``robot:``, ``camera:``, ``features:`` and ``environment:`` are the truth
+(plant, sensors, s_d, metrics, viewer); the controller's models (``Scenario.controller_robot``,
+``controller_camera``, ``controller_features``, ``controller_environment``) are the same objects
+unless the ``controller_model:`` section sets a model mismatch (:mod:`vampc.model.mismatch`).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from vampc.errors import CameraError, ConfigError, RobotModelError, VampcError
 from vampc.model.camera import CameraIntrinsics, PinholeCamera
 from vampc.model.contact import ContactPlane, Environment
 from vampc.model.features import PointFeatures
+from vampc.model.mismatch import offset_camera, offset_environment, scaled_link_inertias
 from vampc.model.references import DesiredPath, ForceCommand, PathPhase
 from vampc.model.robot import RobotModel
 from vampc.scenario.schema import ScenarioConfig, parse_scenario_dict
@@ -187,10 +193,11 @@ class Scenario:
     Attributes:
         config: The validated configuration.
         path: The scenario file (None for a scenario built from a mapping).
-        robot: The robot model (the controller's; the simulator builds its own plant copy).
-        camera: The camera (its pose and intrinsics; the simulator adds the pixel noise).
-        point_features: The feature model of the controller.
-        environment: Contact planes.
+        robot: The true robot model (the simulator builds its own plant copy of it).
+        camera: The true camera (its pose and intrinsics; the camera sensor projects with it and
+            adds the pixel noise; s_d is its image of the desired path).
+        point_features: The true feature model (on ``robot`` and ``camera``).
+        environment: The true contact planes (the plant's).
         path_reference: The desired end-effector path.
         force_command: The force command profile.
         initial_q: Initial joint positions, rad, (n,).
@@ -198,6 +205,12 @@ class Scenario:
         acceleration_limit_rad_s2: Joint acceleration limits, rad/s^2, (n,).
         image_lower_px: Lower image bounds per feature coordinate, px, (2k,).
         image_upper_px: Upper image bounds per feature coordinate, px, (2k,).
+        controller_robot: The controller's robot model (``robot`` itself without a mismatch).
+        controller_camera: The controller's camera model (``camera`` itself without a mismatch).
+        controller_features: The controller's feature model, on ``controller_robot`` and
+            ``controller_camera`` (``point_features`` itself without a mismatch).
+        controller_environment: The controller's contact planes (``environment`` itself without
+            a mismatch).
     """
 
     config: ScenarioConfig
@@ -213,6 +226,10 @@ class Scenario:
     acceleration_limit_rad_s2: FloatArray
     image_lower_px: FloatArray
     image_upper_px: FloatArray
+    controller_robot: RobotModel
+    controller_camera: PinholeCamera
+    controller_features: PointFeatures
+    controller_environment: Environment
 
     @property
     def name(self) -> str:
@@ -337,6 +354,9 @@ class Scenario:
         data = json.loads(json.dumps(dataclasses.asdict(cast(Any, self.config))))
         if self.config.robot.urdf is not None:
             data["robot"]["urdf"] = str(_resolve_urdf(self.config, self.path).resolve())
+        if self.config.controller_model.robot.urdf is not None:
+            urdf = _resolve_urdf(self.config, self.path, _CONTROLLER_URDF_KEY)
+            data["controller_model"]["robot"]["urdf"] = str(urdf.resolve())
         if controller is not None:
             data["controller"]["name"] = controller
         if duration_s is not None:
@@ -348,20 +368,36 @@ class Scenario:
         return self.config.controller.params.get(name, {})
 
 
-def _resolve_urdf(config: ScenarioConfig, file: Path | None) -> Path:
-    urdf = Path(str(config.robot.urdf))
+def _resolve_urdf(config: ScenarioConfig, file: Path | None, key: str = "robot.urdf") -> Path:
+    """The URDF file of ``key`` (``robot.urdf`` or ``controller_model.robot.urdf``)."""
+    given = config.robot.urdf if key == "robot.urdf" else config.controller_model.robot.urdf
+    urdf = Path(str(given))
     if not urdf.is_absolute():
         urdf = (file.parent if file is not None else Path.cwd()) / urdf
     if not urdf.is_file():
         raise ConfigError(
             f"URDF file not found: {urdf} (paths are relative to the scenario file)",
             file=file,
-            key="robot.urdf",
+            key=key,
         )
     return urdf
 
 
-def _build_robot(config: ScenarioConfig, file: Path | None) -> RobotModel:
+def _build_robot(
+    config: ScenarioConfig,
+    file: Path | None,
+    urdf: Path | None = None,
+    like: RobotModel | None = None,
+) -> RobotModel:
+    """The robot of ``robot:`` (the truth), or the same keys on another URDF file ``urdf``.
+
+    Args:
+        config: The configuration.
+        file: The scenario file.
+        urdf: Another URDF (the controller's, ``controller_model.robot.urdf``), or None.
+        like: With ``urdf``: the true robot, whose end effector and (for an
+            ``example_robot_data`` robot without ``robot.active_joints``) joints are kept.
+    """
     rc = config.robot
     kwargs: dict[str, Any] = {
         "gravity_world": rc.gravity_m_s2,
@@ -369,6 +405,8 @@ def _build_robot(config: ScenarioConfig, file: Path | None) -> RobotModel:
     }
     if rc.active_joints is not None:  # else the robot's default (the Panda: its 7 arm joints)
         kwargs["active_joints"] = rc.active_joints
+    elif like is not None and rc.example_robot_data is not None:
+        kwargs["active_joints"] = list(like.joint_names)
     limits = {
         key: getattr(rc, key)
         for key in (
@@ -382,6 +420,11 @@ def _build_robot(config: ScenarioConfig, file: Path | None) -> RobotModel:
     kwargs["limits"] = limits or None
     source_key = "robot.urdf" if rc.urdf is not None else "robot.example_robot_data"
     try:
+        if urdf is not None:
+            ee_frame = rc.ee_frame or (like.ee_frame if like is not None else None)
+            if ee_frame is None:
+                raise ConfigError("required with 'urdf'", file=file, key="robot.ee_frame")
+            return RobotModel.from_urdf(urdf, ee_frame, **kwargs)
         if rc.urdf is not None:
             if rc.ee_frame is None:
                 raise ConfigError("required with 'urdf'", file=file, key="robot.ee_frame")
@@ -398,6 +441,122 @@ def _build_robot(config: ScenarioConfig, file: Path | None) -> RobotModel:
         raise ConfigError(str(e), file=file, key=key) from e
     except VampcError as e:
         raise ConfigError(str(e), file=file, key=source_key) from e
+
+
+_CONTROLLER_URDF_KEY = "controller_model.robot.urdf"
+
+
+def _build_controller_robot(
+    config: ScenarioConfig, file: Path | None, robot: RobotModel, q0: FloatArray
+) -> RobotModel:
+    """The controller's robot (``controller_model.robot``): ``robot`` itself without a mismatch.
+
+    Another URDF is built with the ``robot:`` keys and must have the same joints; its joint
+    limits are the truth's (they are specifications, not a model). Link scale factors apply on
+    top (:func:`~vampc.model.mismatch.scaled_link_inertias`).
+
+    Raises:
+        ConfigError: Naming ``controller_model.robot.urdf`` for a URDF that fails to build, has
+            other joints than the plant's, or a singular mass matrix at the initial state.
+    """
+    mc = config.controller_model.robot
+    base = robot
+    if mc.urdf is not None:
+        urdf = _resolve_urdf(config, file, _CONTROLLER_URDF_KEY)
+        try:
+            base = _build_robot(config, file, urdf, like=robot)
+        except ConfigError as e:
+            raise ConfigError(
+                f"the controller's URDF {urdf} does not build with the robot keys: {e.reason}",
+                file=file,
+                key=_CONTROLLER_URDF_KEY,
+            ) from e
+        if base.joint_names != robot.joint_names:
+            raise ConfigError(
+                f"the controller's URDF has the joints {list(base.joint_names)}, the plant's "
+                f"{list(robot.joint_names)}: give a URDF of the same robot (same joints, after "
+                "robot.active_joints)",
+                file=file,
+                key=_CONTROLLER_URDF_KEY,
+            )
+    elif mc.link_mass_scale == 1.0 and mc.link_inertia_scale == 1.0:
+        return robot
+    controller = scaled_link_inertias(
+        base, mc.link_mass_scale, mc.link_inertia_scale, limits=robot.limits
+    )
+    if mc.urdf is not None:
+        _check_mass_matrix(controller, q0, file, _CONTROLLER_URDF_KEY)
+    return controller
+
+
+def _build_controller_models(
+    config: ScenarioConfig,
+    file: Path | None,
+    robot: RobotModel,
+    camera: PinholeCamera,
+    features: PointFeatures,
+    environment: Environment,
+    q0: FloatArray,
+) -> tuple[RobotModel, PinholeCamera, PointFeatures, Environment]:
+    """The controller's robot, camera, features and environment (``controller_model:``).
+
+    Each is the truth's own object when its section keeps its defaults (no mismatch, bit for
+    bit); the features are rebuilt when the robot or the camera differ.
+
+    Raises:
+        ConfigError: Naming the ``controller_model`` key at fault (a URDF that does not fit, a
+            camera model that cannot see the features at the initial state).
+    """
+    mismatch = config.controller_model
+    summary = mismatch.summary()
+    controller_robot = _build_controller_robot(config, file, robot, q0)
+    controller_camera = camera
+    if "camera" in summary:
+        cm = mismatch.camera
+        try:
+            controller_camera = offset_camera(
+                camera,
+                focal_length_scale=cm.focal_length_scale,
+                principal_point_offset_px=cm.principal_point_offset_px,
+                position_offset_m=cm.position_offset_m,
+                rpy_offset_rad=cm.rpy_offset_rad,
+            )
+        except VampcError as e:
+            raise ConfigError(str(e), file=file, key="controller_model.camera") from e
+    controller_features = features
+    if controller_robot is not robot or controller_camera is not camera:
+        try:
+            controller_features = PointFeatures(
+                controller_camera, controller_robot, features.points, features.frame
+            )
+        except VampcError as e:  # a frame of the features or of the mount missing in the URDF
+            raise ConfigError(
+                f"the controller's robot has no frame for the features: {e}",
+                file=file,
+                key=_CONTROLLER_URDF_KEY,
+            ) from e
+        try:
+            controller_features.features(q0)
+        except VampcError as e:
+            key = "controller_model.camera" if "camera" in summary else _CONTROLLER_URDF_KEY
+            raise ConfigError(
+                f"the controller's models cannot project the features at the initial state: {e}",
+                file=file,
+                key=key,
+            ) from e
+    controller_environment = environment
+    if "environment" in summary:
+        em = mismatch.environment
+        try:
+            controller_environment = offset_environment(
+                environment,
+                plane_offset_m=em.plane_offset_m,
+                plane_normal_tilt_rad=em.plane_normal_tilt_rad,
+                stiffness_scale=em.stiffness_scale,
+            )
+        except VampcError as e:
+            raise ConfigError(str(e), file=file, key="controller_model.environment") from e
+    return controller_robot, controller_camera, controller_features, controller_environment
 
 
 def _check_initial_state(
@@ -429,6 +588,11 @@ def _check_initial_state(
             file=file,
             key="initial_state.dq_rad_s",
         )
+    _check_mass_matrix(robot, q0, file, "robot.urdf" if robot.urdf_path is not None else "robot")
+
+
+def _check_mass_matrix(robot: RobotModel, q0: FloatArray, file: Path | None, key: str) -> None:
+    """M(q0) is positive definite (else ConfigError naming ``key``)."""
     mass = robot.mass_matrix(q0)
     eigenvalues, vectors = np.linalg.eigh(mass)
     if not (
@@ -436,14 +600,13 @@ def _check_initial_state(
         and eigenvalues[0] > _MASS_MATRIX_RTOL * max(float(eigenvalues[-1]), 1e-300)
     ):
         joint = robot.joint_names[int(np.argmax(np.abs(vectors[:, 0])))]
-        source_key = "robot.urdf" if robot.urdf_path is not None else "robot"
         raise ConfigError(
             f"the joint-space mass matrix M(q) is singular at the initial state (smallest "
             f"eigenvalue {eigenvalues[0]:.3g}, mostly joint '{joint}'): the links that joint "
             f"'{joint}' moves need an <inertial> with mass and inertia "
             "about its axis",
             file=file,
-            key=source_key,
+            key=key,
         )
 
 
@@ -596,6 +759,9 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
     image_lower, image_upper = _image_bounds(config, features.n_points, s0, file)
     environment = _build_environment(config, file)
     path_reference, force_command = _build_references(config, robot, q0, file)
+    controller_models = _build_controller_models(
+        config, file, robot, camera, features, environment, q0
+    )
     scenario = Scenario(
         config=config,
         path=path,
@@ -610,6 +776,10 @@ def scenario_from_config(config: ScenarioConfig, path: Path | None = None) -> Sc
         acceleration_limit_rad_s2=accel,
         image_lower_px=image_lower,
         image_upper_px=image_upper,
+        controller_robot=controller_models[0],
+        controller_camera=controller_models[1],
+        controller_features=controller_models[2],
+        controller_environment=controller_models[3],
     )
     try:
         scenario.desired_features(path_reference.start_s)

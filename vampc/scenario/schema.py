@@ -43,6 +43,10 @@ from vampc.params import (
 __all__ = [
     "CameraConfig",
     "CameraFaultsConfig",
+    "ControllerCameraConfig",
+    "ControllerEnvironmentConfig",
+    "ControllerModelConfig",
+    "ControllerRobotConfig",
     "ControllerSelection",
     "EnvironmentConfig",
     "EyeInHandConfig",
@@ -296,6 +300,118 @@ class EnvironmentConfig:
 
 
 @_frozen
+class ControllerRobotConfig:
+    """The controller's robot model (the plant keeps ``robot:``); default: the plant's.
+
+    Attributes:
+        urdf: Another URDF for the controller's model, relative to the scenario file like
+            ``robot.urdf``; built with the same ``robot.*`` keys (end effector, active and
+            locked joints, gravity) and it must have the same joints (names, n). Default
+            (null): the plant's URDF.
+        link_mass_scale: Factor on every link's mass in the controller's model (> 0; 1: none);
+            the centres of mass stay.
+        link_inertia_scale: Factor on every link's rotational inertia about its centre of mass
+            in the controller's model (> 0; 1: none). With both factors equal to s, M(q) scales
+            by s; G(q) scales by ``link_mass_scale``.
+    """
+
+    urdf: str | None = None
+    link_mass_scale: PositiveNum = 1.0
+    link_inertia_scale: PositiveNum = 1.0
+
+
+@_frozen
+class ControllerEnvironmentConfig:
+    """The controller's model of the contact planes (the plant keeps ``environment:``).
+
+    Attributes:
+        plane_offset_m: Shift of every modelled plane along its own normal, m (finite; 0:
+            none). Positive moves the modelled surface toward free space: the controller
+            expects contact that much earlier than the true wall.
+        plane_normal_tilt_rad: Rotation vector (axis times angle, world frame) applied to every
+            modelled normal, rad (about the shifted plane point; its norm below pi/2; zero:
+            none).
+        stiffness_scale: Factor on every modelled plane's stiffness K_S (> 0; 1: none).
+    """
+
+    plane_offset_m: FiniteNum = 0.0
+    plane_normal_tilt_rad: Vec3 = (0.0, 0.0, 0.0)
+    stiffness_scale: PositiveNum = 1.0
+
+    @field_validator("plane_normal_tilt_rad")
+    @classmethod
+    def _small_tilt(cls, value: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not math.hypot(*value) < math.pi / 2:
+            raise ValueError(f"the tilt angle must be below pi/2 rad, got {math.hypot(*value):g}")
+        return value
+
+
+@_frozen
+class ControllerCameraConfig:
+    """The controller's camera model (the camera sensor keeps ``camera:``).
+
+    Attributes:
+        focal_length_scale: Factor on both focal lengths fx, fy (> 0; 1: none).
+        principal_point_offset_px: (du, dv) added to the principal point (c_x, c_y), px.
+        position_offset_m: Added to the camera's position, m: in the world for
+            ``eye_to_hand``, in the mount frame for ``eye_in_hand``.
+        rpy_offset_rad: Roll-pitch-yaw of a rotation composed on the right of the camera's
+            orientation (about the camera's own axes: x right, y down, z optical), rad:
+            ``R_model = R_true Rz(yaw) Ry(pitch) Rx(roll)``.
+    """
+
+    focal_length_scale: PositiveNum = 1.0
+    principal_point_offset_px: tuple[FiniteNum, FiniteNum] = (0.0, 0.0)
+    position_offset_m: Vec3 = (0.0, 0.0, 0.0)
+    rpy_offset_rad: Vec3 = (0.0, 0.0, 0.0)
+
+
+@_frozen
+class ControllerModelConfig:
+    """Model mismatch: the controller's own robot, environment and camera models.
+
+    The plant, the sensors, s_d (the desired path seen by the true camera) and the metrics stay
+    the truth; every controller (and the safety supervisor) gets these models instead. Default:
+    no mismatch (the controller shares the truth's models, bit for bit).
+
+    Attributes:
+        robot: The controller's robot (another URDF, scaled link masses and inertias).
+        environment: The controller's contact planes (offset, tilt, stiffness).
+        camera: The controller's camera (intrinsics and pose errors).
+    """
+
+    robot: ControllerRobotConfig = Field(default_factory=ControllerRobotConfig)
+    environment: ControllerEnvironmentConfig = Field(default_factory=ControllerEnvironmentConfig)
+    camera: ControllerCameraConfig = Field(default_factory=ControllerCameraConfig)
+
+    def summary(self) -> dict[str, dict[str, Any]]:
+        """The keys that differ from their defaults, by section (``{}``: no mismatch).
+
+        Returns:
+            ``{section: {key: value}}`` with vectors as lists (JSON-ready), e.g.
+            ``{"camera": {"focal_length_scale": 1.05}}``.
+        """
+        out: dict[str, dict[str, Any]] = {}
+        # A pydantic dataclass made by ``_frozen``, which mypy does not see as a dataclass.
+        for section in dataclasses.fields(typing.cast(Any, self)):
+            part = getattr(self, section.name)
+            changed = {
+                f.name: list(value) if isinstance(value, tuple) else value
+                for f in dataclasses.fields(part)
+                if (value := getattr(part, f.name)) != _default_of(f)
+            }
+            if changed:
+                out[section.name] = changed
+        return out
+
+
+def _default_of(field: dataclasses.Field[Any]) -> Any:
+    """The default value of a config field (plain or pydantic ``Field(default=...)``)."""
+    default = field.default
+    return default.default if isinstance(default, FieldInfo) else default
+
+
+@_frozen
 class ForceSensorConfig:
     """The end-effector force sensor.
 
@@ -538,6 +654,7 @@ class ScenarioConfig:
         metrics: Metric settings.
         faults: Injected sensor faults (default: none).
         safety: The safe set and the controlled stop.
+        controller_model: Model mismatch: the controller's own models (default: none).
     """
 
     robot: RobotConfig
@@ -555,6 +672,7 @@ class ScenarioConfig:
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
     faults: FaultsConfig = Field(default_factory=FaultsConfig)
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
+    controller_model: ControllerModelConfig = Field(default_factory=ControllerModelConfig)
 
 
 def parse_scenario_dict(data: Any, *, file: str | Path | None = None) -> ScenarioConfig:
@@ -650,6 +768,48 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+#: The "Model mismatch" section of docs/scenarios.md (after the generated tables).
+_MODEL_MISMATCH_DOC = """
+## Model mismatch
+
+The plant stays the truth; the `controller_model:` section gives the controller its own models.
+Without the section (or with every key at its default) the controller gets the true models
+themselves, the same objects, and a run is the same bit for bit. `vampc.scenario.load.Scenario`
+holds both: `robot`, `camera`, `point_features`, `environment` (the truth) and
+`controller_robot`, `controller_camera`, `controller_features`, `controller_environment`
+(the controller's; `vampc.model.mismatch` builds them). Every controller (`proposed`,
+`classical`, `pvfc`, `ibvs`) gets the controller's models in its `ControllerContext`
+(`vampc.sim.loop.controller_context`), and so does the safety supervisor's controlled stop
+(its gravity compensation uses the controller's robot).
+
+**What stays the truth:** the plant (`robot:`, `environment:`, with either engine); the sensors
+(the camera sensor projects with the true `camera:`, the force sensor measures the true contact
+force); the desired features s_d(t), the desired path seen by the *true* camera (the user
+teaches the target in the real image); the joint, torque and acceleration limits and the image
+bounds (specifications, not models: a `controller_model.robot.urdf` gets the truth's limits);
+the metrics and the viewer. A force-sensor bias the controller does not know about is
+`force_sensor.bias_N` (and its noise `force_sensor.noise_std_N`).
+
+{table}
+
+Notes:
+
+- The MPC (`proposed`, `classical`) predicts the contact force with its own stiffness
+  `controller.params.<name>.k_fm_N_per_m` (Eq. 23), not with the planes' stiffness; it uses the
+  modelled planes for where the wall is (the penetration out of contact). `stiffness_scale`
+  therefore changes no shipped controller's command today; a wall stiffer or softer than the
+  MPC assumes is `k_fm_N_per_m` against the true `environment.planes.<i>.stiffness_N_per_m`.
+- `solver: ipopt` rebuilds the robot from its URDF file and refuses a controller robot with
+  scaled links (give the scaled robot as `controller_model.robot.urdf` instead).
+- Bad values are refused at load with the file and the key, as everywhere (e.g.
+  `key 'controller_model.robot.link_mass_scale': must be a finite number > 0, got 0.0`).
+- Every run's `metrics.json` names the mismatch applied: `model_mismatch`, the keys that differ
+  from their defaults by section (`{}`: none), e.g.
+  `{"camera": {"focal_length_scale": 1.05}}`; a sweep's results have it as one text column
+  (`camera.focal_length_scale=1.05`, `none` without a mismatch).
+"""
+
+
 def schema_markdown() -> str:
     """The scenario schema as Markdown (the body of docs/scenarios.md)."""
     lines = [
@@ -704,7 +864,32 @@ def schema_markdown() -> str:
             walk(child, child_prefix)
 
     walk(ScenarioConfig, "")
+    mismatch_doc = _MODEL_MISMATCH_DOC.strip("\n").replace("{table}", _mismatch_table())
+    lines += mismatch_doc.splitlines()
     return "\n".join(lines).rstrip() + "\n"
+
+
+#: The unit of a ``controller_model`` key, by the end of its name.
+_UNITS = {"_m": "m", "_px": "px", "_rad": "rad", "_scale": "1 (a factor)", "urdf": "a path"}
+
+
+def _mismatch_table() -> str:
+    """Every ``controller_model`` key with its unit, default and meaning (a Markdown table)."""
+    rows = ["| key | unit | default | meaning |", "|---|---|---|---|"]
+    for section in dataclasses.fields(typing.cast(Any, ControllerModelConfig)):
+        cls = nested_dataclass(typing.get_type_hints(ControllerModelConfig)[section.name])
+        attrs = _attribute_docs(cls.__doc__ or "")
+        for f in dataclasses.fields(cls):
+            unit = next(u for end, u in _UNITS.items() if f.name.endswith(end))
+            default = _default_of(f)
+            shown = (
+                "null"
+                if default is None
+                else repr(list(default) if isinstance(default, tuple) else default)
+            )
+            key = f"controller_model.{section.name}.{f.name}"
+            rows.append(f"| `{key}` | {unit} | `{shown}` | {attrs.get(f.name, '')} |")
+    return "\n".join(rows)
 
 
 def _attribute_docs(doc: str) -> dict[str, str]:

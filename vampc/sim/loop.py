@@ -19,7 +19,10 @@ Per plant step ``i`` (time ``t = i dt``), :func:`simulate` runs these named step
    ``simulation.engine: mujoco`` the step of :class:`vampc.sim.mujoco_plant.MujocoPlant`
    (MuJoCo's contact solver and friction, the same integration scheme).
 
-The plant has its own robot model; the controller sees only observations. The same scenario and
+The plant has its own robot model (of ``robot:``, the truth; the camera sensor projects with the
+true camera, the plant's contact uses the true planes); the controller sees only observations and
+has its own models (:func:`controller_context`; they differ from the truth with the scenario's
+``controller_model:`` section). The same scenario and
 seed give the same log, bit for bit.
 
 A run that fails after its first step began (a non-finite state, a controller or solver error)
@@ -72,13 +75,19 @@ FloatArray = NDArray[np.float64]
 
 
 def controller_context(scenario: Scenario) -> ControllerContext:
-    """The controller's models, limits and references for a scenario."""
-    robot = scenario.robot
+    """The controller's models, limits and references for a scenario.
+
+    The models are the controller's (``Scenario.controller_robot``, ``controller_features``,
+    ``controller_environment``: the truth's own objects unless ``controller_model:`` sets a
+    mismatch); the limits, the references and s_d (the desired path seen by the true camera)
+    are the truth's.
+    """
+    robot = scenario.controller_robot
     limits = robot.limits
     return ControllerContext(
         robot=robot,
-        features=scenario.point_features,
-        environment=scenario.environment,
+        features=scenario.controller_features,
+        environment=scenario.controller_environment,
         path=scenario.path_reference,
         force_command=scenario.force_command,
         torque_limit_Nm=np.asarray(limits.torque_limit_Nm, dtype=float),
