@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from vampc.errors import ContactError
-from vampc.model.contact import ContactPlane, Environment
+from vampc.model.contact import ContactPlane, Environment, find_contact_plane
 
 K_S = 10000.0  # N/m, Section 5.1
 K_D = 0.57  # Ns/m, Section 5.1
@@ -194,3 +194,29 @@ def test_environment_validation(wall: ContactPlane) -> None:
         Environment(3.0)  # type: ignore[arg-type]
     with pytest.raises(ContactError, match=r"p_world must have shape \(3,\)"):
         Environment((wall,)).force_on_environment([1.0, 2.0], [0.0, 0.0, 0.0])
+
+
+# --------------------------------------------------------------------------------------------------
+# find_contact_plane
+# --------------------------------------------------------------------------------------------------
+
+
+def test_find_contact_plane_picks_the_most_anti_parallel_plane(wall: ContactPlane) -> None:
+    floor = ContactPlane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), K_S, K_D)
+    tilted = ContactPlane((1.4, 0.0, 0.0), (-1.0, 0.0, 0.2), K_S, K_D)  # cos -0.98 with +x
+    env = Environment((floor, tilted, wall))
+    assert find_contact_plane(env, np.array([1.0, 0.0, 0.0])) is wall
+    assert find_contact_plane(env, [0.0, 0.0, -1.0]) is floor
+    # cos(pi - 0.4 rad) = -0.921 < -0.9: along d; 0.5 rad (-0.878): not.
+    assert find_contact_plane(Environment((wall,)), [math.cos(0.4), math.sin(0.4), 0.0]) is wall
+    assert find_contact_plane(Environment((wall,)), [math.cos(0.5), math.sin(0.5), 0.0]) is None
+    assert find_contact_plane(env, np.array([0.0, 1.0, 0.0])) is None
+    assert find_contact_plane(Environment(), np.array([1.0, 0.0, 0.0])) is None
+    with pytest.raises(ContactError, match="direction_world must have shape"):
+        find_contact_plane(env, np.zeros(2))
+
+
+def test_find_contact_plane_is_re_exported_by_the_predictor() -> None:
+    from vampc.controllers.mpc import prediction
+
+    assert prediction.find_contact_plane is find_contact_plane

@@ -30,7 +30,11 @@ import numpy.typing as npt
 from vampc._validation import non_negative_float, vector3
 from vampc.errors import ContactError
 
-__all__ = ["ContactPlane", "Environment"]
+__all__ = ["PLANE_ALIGNMENT_COS", "ContactPlane", "Environment", "find_contact_plane"]
+
+#: A plane is "along d" when its normal points against the force direction d within this cosine
+#: (docs/mpc.md, "Force"): ``n . d < -PLANE_ALIGNMENT_COS``.
+PLANE_ALIGNMENT_COS = 0.9
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -285,3 +289,28 @@ class Environment:
             [offset - (nx * x + ny * y + nz * z) for nx, ny, nz, offset, _, _ in self._coeffs],
             dtype=np.float64,
         )
+
+
+def find_contact_plane(
+    environment: Environment, direction_world: npt.ArrayLike
+) -> ContactPlane | None:
+    """The environment plane the force command pushes on (docs/mpc.md, "Force").
+
+    Args:
+        environment: The (controller's) environment model.
+        direction_world: Unit force direction d, world frame, shape (3,).
+
+    Returns:
+        The plane whose normal is most anti-parallel to ``d`` (cosine below
+        ``-PLANE_ALIGNMENT_COS``), or None.
+
+    Raises:
+        ContactError: If ``direction_world`` does not have shape (3,).
+    """
+    dx, dy, dz = xyz(direction_world, "direction_world")
+    best, best_cos = None, -PLANE_ALIGNMENT_COS
+    for plane, (nx, ny, nz, _, _, _) in zip(environment.planes, environment._coeffs, strict=True):
+        c = nx * dx + ny * dy + nz * dz
+        if c < best_cos:
+            best, best_cos = plane, c
+    return best

@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 
 from vampc.controllers.mpc.substeps import ForceSubsteps, force_substep_schedule
 from vampc.errors import ControllerError
+from vampc.model.contact import find_contact_plane  # re-exported: its former home
 from vampc.model.features import FrameStates
 
 if TYPE_CHECKING:
@@ -66,8 +67,6 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-# A plane is "along d" when its normal points against d within this cosine (docs/mpc.md, force).
-_PLANE_ALIGNMENT_COS = 0.9
 
 
 @dataclass(frozen=True, eq=False)
@@ -246,26 +245,6 @@ class Linearisation:
             substep_dphi_du=np.zeros((n_substeps, n_u)),
             substep_force_N=np.zeros(n_substeps),
         )
-
-
-def find_contact_plane(
-    environment: Environment, direction_world: FloatArray
-) -> ContactPlane | None:
-    """The environment plane the force command pushes on (docs/mpc.md, "Force").
-
-    Args:
-        environment: The controller's environment model.
-        direction_world: Unit force direction d, world.
-
-    Returns:
-        The plane whose normal is most anti-parallel to ``d`` (cosine below -0.9), or None.
-    """
-    best, best_cos = None, -_PLANE_ALIGNMENT_COS
-    for plane in environment.planes:
-        c = float(plane.normal_world @ direction_world)
-        if c < best_cos:
-            best, best_cos = plane, c
-    return best
 
 
 class Predictor:
