@@ -321,6 +321,8 @@ def test_estimate_converges_on_a_known_wall(k_true: float, shift_m: float) -> No
     assert samples[first - 1][3].stiffness_N_per_m == K_PRIOR  # the prior until contact
     late = [s for s in samples if s[0] >= t0 + 0.3]
     assert all(s[3].in_contact for s in samples[first:])
+    # In contact the estimated wall is never behind the tool (the ratchet is for free space).
+    assert all(s[3].penetration_m > 0.0 for s in samples[first:])
     for _, _, true_penetration, e in late:
         assert e.stiffness_N_per_m == pytest.approx(k_true, rel=0.1)
         assert e.plane_offset_m == pytest.approx(shift_m, abs=5e-5)

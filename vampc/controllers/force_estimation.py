@@ -477,9 +477,10 @@ class ForceEstimator:
                 self._delta = max(self._delta, normal / self._k - model_penetration)
                 if self._delta + model_penetration > 0.0 and not self._inside_time_s:
                     self._inside_time_s = dt_s
-            elif in_contact and self._inside_time_s >= p.estimator_settle_time_s:
-                self._least_squares_step(self._phi1, self._phi2, normal)
-                self._data_age_s = 0.0
+            elif in_contact:
+                if self._inside_time_s >= p.estimator_settle_time_s:
+                    self._least_squares_step(self._phi1, self._phi2, normal)
+                    self._data_age_s = 0.0
             elif penetration > 0.0:
                 # No contact felt where the estimated wall says the tool is inside: the wall is
                 # at least as deep as the tool.
