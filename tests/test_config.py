@@ -94,6 +94,7 @@ def test_minimal_scenario_gets_the_documented_defaults(paper_data: dict[str, Any
     assert cfg.controller.name == "ibvs"
     assert cfg.metrics.convergence_tolerance_px == 5.0
     assert cfg.metrics.approach_phase == "approach"
+    assert (cfg.metrics.settle_window_s, cfg.metrics.release_force_N) == (1.0, 0.1)
 
 
 def test_vectors_are_tuples(paper_data: dict[str, Any]) -> None:
@@ -363,6 +364,8 @@ NAN, INF = math.nan, math.inf
         ("metrics.convergence_tolerance_px", NAN, r"must be a finite number > 0, got nan"),
         ("metrics.convergence_tolerance_px", -1.0, r"must be a finite number > 0, got -1.0"),
         ("metrics.convergence_tolerance_px", 0.0, r"must be a finite number > 0"),
+        ("metrics.settle_window_s", 0.0, r"must be a finite number > 0"),
+        ("metrics.release_force_N", NAN, r"must be a finite number > 0, got nan"),
         ("robot.gravity_m_s2.1", NAN, r"must be a number, got NaN"),
         ("robot.gravity_m_s2.1", -INF, r"must be a finite number, got -inf"),
         ("robot.locked_q_rad.joint1", INF, r"must be a finite number"),

@@ -28,9 +28,12 @@ UPPER = np.array([1280.0, 720.0, 1280.0, 720.0])
 def scenario_stub(
     segments: tuple[tuple[float, float, float], ...] = ((2.0, 4.0, 10.0),),
     tolerance_px: float = 5.0,
+    ramp_s: float = 0.0,
+    **metrics: float,
 ) -> Any:
-    """What compute_metrics reads from a Scenario: the metric settings, the force command and
-    the robot's joint limits (|q| <= 3 rad, |dq| <= 2 rad/s; joint 1 unlimited)."""
+    """What compute_metrics reads from a Scenario: the metric settings (``metrics`` sets more
+    of them), the force command and the robot's joint limits (|q| <= 3 rad, |dq| <= 2 rad/s;
+    joint 1 unlimited)."""
     limits = SimpleNamespace(
         position_lower_rad=np.array([-3.0, -np.inf]),
         position_upper_rad=np.array([3.0, np.inf]),
@@ -38,9 +41,11 @@ def scenario_stub(
     )
     return SimpleNamespace(
         config=SimpleNamespace(
-            metrics=MetricsConfig(convergence_tolerance_px=tolerance_px, approach_phase="approach")
+            metrics=MetricsConfig(
+                convergence_tolerance_px=tolerance_px, approach_phase="approach", **metrics
+            )
         ),
-        force_command=ForceCommand((1.0, 0.0, 0.0), segments),
+        force_command=ForceCommand((1.0, 0.0, 0.0), segments, ramp_s),
         robot=SimpleNamespace(limits=limits),
     )
 
@@ -208,6 +213,208 @@ def test_no_force_command() -> None:
     assert m["force_overshoot_N"] == 0.0
     assert m["force_rms_error_N"] is None
     assert m["peak_normal_force_N"] == 0.0
+
+
+# --------------------------------------------------------------------------------------------------
+# Force bound, settled force, release and landing (issue 8), on 1 ms traces
+# --------------------------------------------------------------------------------------------------
+
+FINE_DT = 1e-3
+SEGMENT = ((2.0, 4.0, 10.0),)
+
+
+def trace_log(
+    fn: Any,
+    end_s: float = 5.0,
+    segments: tuple[tuple[float, float, float], ...] = SEGMENT,
+    ramp_s: float = 0.0,
+) -> Log:
+    """A 1 ms log from 0 to ``end_s`` whose true normal force (along -y, the command direction,
+    with a tangential x part that must not count) is ``fn(t)`` and whose command F_d follows
+    ``segments`` and ``ramp_s``, as the simulator fills it in."""
+    t = np.arange(round(end_s / FINE_DT) + 1) * FINE_DT
+    n = t.size
+    command = ForceCommand((0.0, -1.0, 0.0), segments, ramp_s)
+    force = np.zeros((n, 3))
+    force[:, 1] = -np.asarray(fn(t), dtype=float)
+    force[:, 0] = 2.0
+    features = np.tile(SD, (n, 1))
+    return Log(
+        scenario="synthetic",
+        controller="hand",
+        t_s=t,
+        q=np.zeros((n, 2)),
+        dq=np.zeros((n, 2)),
+        tau_Nm=np.zeros((n, 2)),
+        tau_cmd_Nm=np.zeros((n, 2)),
+        force_world_N=force,
+        force_measured_N=force + 5.0,  # the sensor's reading: not what the metrics use
+        force_command_N=np.array([command.magnitude_N(x) for x in t]),
+        force_direction_world=np.array([0.0, -1.0, 0.0]),
+        position_world=np.zeros((n, 3)),
+        desired_position_world=np.zeros((n, 3)),
+        features_px=features,
+        desired_features_px=features.copy(),
+        reference_features_px=features.copy(),
+        true_features_px=features.copy(),
+        phase=np.where(t < 1.5, "approach", "interaction"),
+        torque_limit_Nm=np.array([20.0, 10.0]),
+        image_lower_px=LOWER.copy(),
+        image_upper_px=UPPER.copy(),
+        wall_time_s=1.0,
+    )
+
+
+def pressing(t: np.ndarray, tau_s: float = 0.05, high_N: float = 10.3) -> np.ndarray:
+    """0 before 2 s, 10 N on [2, 3) s, ``high_N`` on [3, 4) s, then high_N exp(-(t - 4) / tau)."""
+    return np.select(
+        [t < 2.0, t < 3.0, t < 4.0], [0.0, 10.0, high_N], high_N * np.exp(-(t - 4.0) / tau_s)
+    )
+
+
+def test_settled_error_is_the_mean_over_the_last_second_of_the_segment() -> None:
+    m = compute_metrics(trace_log(pressing), scenario_stub(SEGMENT))
+    assert m["settled_force_error_N"] == pytest.approx(0.3)
+    assert m["peak_force_above_command_N"] == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize(("window_s", "expected_N"), [(0.5, 0.3), (1.5, 0.2), (5.0, 0.15)])
+def test_settle_window_from_the_scenario(window_s: float, expected_N: float) -> None:
+    # [4 - w, 4) s: 0.3 N over its last second, 0 N before; a window longer than the segment
+    # is the whole segment (half at 0 N, half at 0.3 N)
+    m = compute_metrics(trace_log(pressing), scenario_stub(SEGMENT, settle_window_s=window_s))
+    assert m["settled_force_error_N"] == pytest.approx(expected_N, abs=1e-9)
+
+
+def test_settled_error_is_the_largest_in_magnitude_with_its_sign() -> None:
+    segments = ((1.0, 2.0, 4.0), (2.0, 3.0, 0.0), (3.0, 4.0, 10.0))  # a 0 N segment is skipped
+
+    def fn(t: np.ndarray) -> np.ndarray:
+        return np.select([t < 1.0, t < 2.0, t < 3.0, t < 4.0], [0.0, 4.2, 0.0, 9.5], 0.0)
+
+    m = compute_metrics(trace_log(fn, segments=segments), scenario_stub(segments))
+    assert m["settled_force_error_N"] == pytest.approx(-0.5)
+    assert m["peak_force_above_command_N"] == pytest.approx(0.2)
+
+
+def test_release_time_of_an_exponential_decay() -> None:
+    # F = F0 exp(-(t - 4) / tau) falls under 0.1 N at tau ln(F0 / 0.1): the first 1 ms sample after
+    for tau_s in (0.02, 0.05, 0.2):
+        m = compute_metrics(trace_log(lambda t, s=tau_s: pressing(t, s)), scenario_stub(SEGMENT))
+        expected = tau_s * math.log(10.3 / 0.1)
+        assert expected <= m["release_time_s"] < expected + FINE_DT
+    m = compute_metrics(trace_log(pressing), scenario_stub(SEGMENT, release_force_N=1.0))
+    assert m["release_time_s"] == pytest.approx(0.05 * math.log(10.3), abs=FINE_DT)
+
+
+def test_release_counts_from_the_last_excursion_above_the_threshold() -> None:
+    def fn(t: np.ndarray) -> np.ndarray:
+        out = pressing(t)
+        out[(t >= 4.6) & (t < 4.7)] = 0.5  # a touch again after letting go
+        return out
+
+    m = compute_metrics(trace_log(fn), scenario_stub(SEGMENT))
+    assert m["release_time_s"] == pytest.approx(0.7)
+    # the decay from 10.3 N is the release; the touch after letting go is above F_d = 0
+    assert m["peak_force_above_command_N"] == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("residual_N", [0.5, 0.1])  # exactly the threshold is not under it
+def test_never_releasing_is_none(residual_N: float) -> None:
+    m = compute_metrics(
+        trace_log(lambda t: np.where(t < 2.0, 0.0, np.where(t < 4.0, 10.0, residual_N))),
+        scenario_stub(SEGMENT),
+    )
+    assert m["release_time_s"] is None
+    # after the step down of F_d the force is the release's: it shows here, not in the bound
+    assert m["peak_force_above_command_N"] == 0.0
+
+
+def test_released_at_once_is_zero_and_the_release_ends_at_the_next_segment() -> None:
+    segments = ((1.0, 2.0, 5.0), (3.0, 4.0, 5.0))
+    log = trace_log(
+        lambda t: np.select([t < 1, t < 2, t < 3, t < 4, t < 4.25], [0, 5, 0, 5, 1], 0.0),
+        segments=segments,
+    )
+    m = compute_metrics(log, scenario_stub(segments))
+    assert m["release_time_s"] == pytest.approx(0.25)  # end 2 s: 0 s; end 4 s: 0.25 s
+    assert m["peak_force_above_command_N"] == 0.0
+    # pressing again 50 ms before the next segment: the release after 2 s does not hold
+    log = trace_log(
+        lambda t: np.select([t < 1, t < 2, t < 2.95, t < 4, t < 4.25], [0, 5, 0, 5, 1], 0.0),
+        segments=segments,
+    )
+    m = compute_metrics(log, scenario_stub(segments))
+    assert m["release_time_s"] is None
+    assert m["peak_force_above_command_N"] == pytest.approx(5.0)  # after letting go: counted
+
+
+def test_touching_segments_release_only_where_the_command_returns_to_zero() -> None:
+    segments = ((2.0, 3.0, 10.0), (3.0, 4.0, 5.0))
+
+    def fn(t: np.ndarray) -> np.ndarray:
+        return np.select(
+            [t < 2.0, t < 3.05, t < 3.5, t < 4.0, t < 4.125], [0.0, 10.0, 5.0, 5.3, 3.0], 0.0
+        )
+
+    m = compute_metrics(trace_log(fn, segments=segments), scenario_stub(segments))
+    assert m["release_time_s"] == pytest.approx(0.125)  # 3 s is a step to 5 N, not a release
+    # segment 2 s: 0; segment 3 s: (5 N x 0.05 s + 0.3 N x 0.5 s) / 1 s
+    assert m["settled_force_error_N"] == pytest.approx(0.4)
+    # the steps down at 3 s (10 -> 5 N, 50 ms to follow) and 4 s are left out of the bound
+    assert m["peak_force_above_command_N"] == pytest.approx(0.3)
+
+
+def test_a_ramped_command_has_no_release_transient() -> None:
+    # F_d rises over [2, 2.5] s and falls linearly to 0 over [3.5, 4] s; a force of 10 N on
+    # [2.5, 4) s is above the falling ramp, most at its last sample, 3.999 s
+    m = compute_metrics(
+        trace_log(lambda t: np.where((t >= 2.5) & (t < 4.0), 10.0, 0.0), ramp_s=0.5),
+        scenario_stub(SEGMENT, ramp_s=0.5),
+    )
+    assert m["peak_force_above_command_N"] == pytest.approx(10.0 - 10.0 * FINE_DT / 0.5)
+    assert m["release_time_s"] == pytest.approx(0.0)
+
+
+def test_a_bump_at_first_contact() -> None:
+    def fn(t: np.ndarray) -> np.ndarray:
+        bump = np.maximum(0.0, 0.8 - 8.0 * np.abs(t - 0.7))  # 0.8 N at 0.7 s, 0.2 s wide
+        return bump + pressing(t, high_N=10.0)
+
+    m = compute_metrics(trace_log(fn), scenario_stub(SEGMENT))
+    assert m["first_contact_peak_force_N"] == pytest.approx(0.8)
+    assert m["peak_force_above_command_N"] == pytest.approx(0.8)  # F_d = 0 at the landing
+    assert m["force_overshoot_N"] == pytest.approx(0.0)  # inside the segment only: none
+    assert m["settled_force_error_N"] == pytest.approx(0.0)
+    quiet = compute_metrics(trace_log(pressing), scenario_stub(SEGMENT))
+    assert quiet["first_contact_peak_force_N"] == 0.0
+
+
+def test_a_run_that_stops_inside_the_segment_has_no_settled_error_nor_release() -> None:
+    m = compute_metrics(trace_log(pressing, end_s=3.5), scenario_stub(SEGMENT))
+    assert m["settled_force_error_N"] is None  # the segment did not end: not settled
+    assert m["release_time_s"] is None
+    assert m["peak_force_above_command_N"] == pytest.approx(0.3)
+    # a run that ends with the segment settles it, and measures no release
+    m = compute_metrics(trace_log(pressing, end_s=4.0), scenario_stub(SEGMENT))
+    assert m["settled_force_error_N"] == pytest.approx(0.3)
+    assert m["release_time_s"] is None
+    # one sample past the end is a release window of one sample
+    m = compute_metrics(
+        trace_log(lambda t: np.where(t < 4.0, 10.0, 0.0), end_s=4.001), scenario_stub(SEGMENT)
+    )
+    assert m["release_time_s"] == pytest.approx(0.0)
+
+
+def test_no_force_segment() -> None:
+    def fn(t: np.ndarray) -> np.ndarray:
+        return np.where((t > 1.0) & (t < 1.5), 2.0, 0.0)
+
+    m = compute_metrics(trace_log(fn, segments=()), scenario_stub(()))
+    assert m["settled_force_error_N"] is None
+    assert m["release_time_s"] is None
+    assert m["first_contact_peak_force_N"] == pytest.approx(2.0)  # the whole run is a landing
+    assert m["peak_force_above_command_N"] == pytest.approx(2.0)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -2,6 +2,8 @@
 
 All image metrics use the noise-free features of the plant (``Log.true_features_px``), so that
 pixel noise does not count as tracking error; the controller itself only saw the noisy frames.
+Likewise the force metrics use the true contact force along the command direction
+(``Log.normal_force_N``), not the sensor's noisy, biased reading.
 """
 
 from __future__ import annotations
@@ -23,6 +25,18 @@ METRIC_DESCRIPTIONS: dict[str, str] = {
     "force_overshoot_N": "peak normal force above the command while a command is active, N",
     "force_rms_error_N": "RMS of F_d - F_n while a command is active, N",
     "peak_normal_force_N": "largest normal contact force of the run, N",
+    # issue 8: the force bound at all times, the settled force, the release, the landing
+    "peak_force_above_command_N": "largest F_n - F_d over the whole run (approach, contact and "
+    "release: the bound F_n <= F_d + delta_f holds at all times), N (0 if never above)",
+    "settled_force_error_N": "mean of F_n - F_d over the last metrics.settle_window_s of each "
+    "segment with F_d > 0 (the whole segment if shorter); the largest in magnitude, signed, N "
+    "(null: no such segment ended within the run)",
+    "release_time_s": "after each segment end where F_d returns to 0: time until F_n falls under "
+    "metrics.release_force_N and stays under until the next segment or the run's end; the "
+    "largest, s (null: the force does not stay under within the run, or no such end is followed "
+    "by more than half a sample of the run)",
+    "first_contact_peak_force_N": "largest F_n before the first segment with F_d > 0 starts "
+    "(the landing on the environment), N (0 if no contact; the whole run without a segment)",
     "max_commanded_torque_Nm": "largest |tau_cmd| over joints and time, N m",
     "torque_limit_violation_Nm": "largest commanded excess over the torque limit, N m",
     "image_bound_violation_px": "largest distance of a feature outside the image bounds, px",
@@ -137,6 +151,7 @@ def compute_metrics(log: Log, scenario: Scenario) -> dict[str, Any]:
         "force_overshoot_N": overshoot,
         "force_rms_error_N": _none_if_nan(rms_force),
         "peak_normal_force_N": float(fn.max()) if fn.size else 0.0,
+        **_force_bound_metrics(log, scenario),
         "max_commanded_torque_Nm": float(tau_cmd.max()),
         "torque_limit_violation_Nm": violation,
         "image_bound_violation_px": bound_violation,
@@ -176,3 +191,102 @@ def joint_limit_violations(log: Log, scenario: Scenario) -> tuple[float, float]:
     position = np.where(np.isfinite(position), position, -np.inf)
     velocity = np.where(np.isfinite(velocity), velocity, -np.inf)
     return float(max(0.0, position.max())), float(max(0.0, velocity.max()))
+
+
+def _force_bound_metrics(log: Log, scenario: Scenario) -> dict[str, float | None]:
+    """``peak_force_above_command_N``, ``settled_force_error_N``, ``release_time_s`` and
+    ``first_contact_peak_force_N`` (issue 8) from the true normal force F_n and the command F_d.
+
+    Edge cases, as decided for issue 8's table:
+
+    - A step down of F_d (a segment's end without ramp, to 0 or to a lower touching segment)
+      cannot be followed by any contact force at once: from the step until F_n first falls
+      under F_d + ``metrics.release_force_N`` (or the command changes again, or the run ends)
+      the force is the release's, measured by ``release_time_s``, not by
+      ``peak_force_above_command_N``. A touch again after that counts.
+    - A segment counts as settled only if the log reaches its end (within half a sample): a run
+      that stops inside a segment gives no settled error for it (a partial window would mix the
+      transient into the mean).
+    - A segment end is a release only if F_d is 0 after it (no segment with F_d > 0 starts
+      there) and the log goes on more than half a sample past it (a run that ends with the
+      segment measures no release); the release window runs to the next segment with F_d > 0 or
+      the run's end. Exactly ``release_force_N`` is not under it.
+
+    Args:
+        log: The run's log.
+        scenario: Its scenario (the force segments and ramp, ``metrics.settle_window_s`` and
+            ``metrics.release_force_N``).
+
+    Returns:
+        The four metrics (see :data:`METRIC_DESCRIPTIONS`), N or s, None where not defined.
+    """
+    cfg = scenario.config.metrics
+    t = log.t_s
+    fn = log.normal_force_N
+    fd = log.force_command_N
+    if t.size == 0:
+        return {
+            "peak_force_above_command_N": 0.0,
+            "settled_force_error_N": None,
+            "release_time_s": None,
+            "first_contact_peak_force_N": 0.0,
+        }
+    half_sample = 0.5 * float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    t_last = float(t[-1])
+    command = scenario.force_command
+    pressing = [(s, e, f) for s, e, f in command.segments if f > 0.0]
+
+    def after_end(end: float) -> tuple[float, float]:
+        """F_d right after a segment's end and when it changes next, s."""
+        touching = [(e, f) for s, e, f in pressing if s <= end < e]
+        if touching:
+            return touching[0][1], touching[0][0]
+        return 0.0, min((s for s, _, _ in pressing if s >= end), default=math.inf)
+
+    # the bound at all times, but for the release after a step down of F_d
+    bounded = np.ones(t.size, dtype=bool)
+    for _, end, force in pressing if command.ramp_s == 0.0 else ():
+        level, change = after_end(end)
+        if level >= force:
+            continue
+        step = np.flatnonzero((t >= end) & (t < change))
+        under = np.flatnonzero(fn[step] < fd[step] + cfg.release_force_N)
+        bounded[step[: under[0] if under.size else step.size]] = False
+    above = fn[bounded] - fd[bounded]
+    peak_above = float(max(0.0, above.max())) if above.size else 0.0
+
+    settled: float | None = None
+    for start, end, _ in pressing:
+        if t_last + half_sample < end:  # the run stopped inside the segment
+            continue
+        window = (t >= max(start, end - cfg.settle_window_s)) & (t < end)
+        if window.any():
+            error = float(np.mean(fn[window] - fd[window]))
+            if settled is None or abs(error) > abs(settled):
+                settled = error
+
+    release: float | None = None
+    never_released = False
+    for _, end, _ in pressing:
+        level, change = after_end(end)
+        if level > 0.0 or t_last <= end + half_sample:
+            continue  # the command does not return to 0 here, or the run ends with the segment
+        window = (t >= end) & (t < change)
+        tw, pressed = t[window], fn[window] >= cfg.release_force_N
+        if tw.size == 0:
+            continue
+        last_pressed = np.flatnonzero(pressed)
+        if last_pressed.size and last_pressed[-1] == tw.size - 1:
+            never_released = True
+            continue
+        released_at = float(tw[last_pressed[-1] + 1] if last_pressed.size else tw[0])
+        release = max(release or 0.0, released_at - end)
+
+    first_start = pressing[0][0] if pressing else math.inf
+    landing = fn[t < first_start]
+    return {
+        "peak_force_above_command_N": peak_above,
+        "settled_force_error_N": settled,
+        "release_time_s": None if never_released else release,
+        "first_contact_peak_force_N": float(max(0.0, landing.max())) if landing.size else 0.0,
+    }

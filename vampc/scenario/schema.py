@@ -425,10 +425,16 @@ class MetricsConfig:
         convergence_tolerance_px: Image error (largest per-point pixel distance to s_d) under
             which the approach counts as converged, px (> 0).
         approach_phase: Name of the path phase in which convergence is measured.
+        settle_window_s: Length of the end of each force segment over which
+            ``settled_force_error_N`` averages F - F_d, s (> 0; the whole segment if shorter).
+        release_force_N: True force under which the tool counts as released after a segment
+            whose command returns to 0 (``release_time_s``), N (> 0).
     """
 
     convergence_tolerance_px: PositiveNum = 5.0
     approach_phase: str = "approach"
+    settle_window_s: PositiveNum = 1.0
+    release_force_N: PositiveNum = 0.1
 
 
 @_frozen
