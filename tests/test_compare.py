@@ -14,7 +14,16 @@ from vampc.cli.compare import PAPER_REPORTED, comparison_markdown, run, status_c
 from vampc.cli.main import main
 from vampc.errors import ControllerError
 
-REQUIRED = ("convergence_time_s", "force_overshoot_N", "max_commanded_torque_Nm", "mpc_solve_ms")
+REQUIRED = (
+    "convergence_time_s",
+    "force_overshoot_N",
+    "peak_force_above_command_N",
+    "settled_force_error_N",
+    "release_time_s",
+    "first_contact_peak_force_N",
+    "max_commanded_torque_Nm",
+    "mpc_solve_ms",
+)
 
 
 def test_compare_writes_json_markdown_and_one_folder_per_controller(tmp_path: Path) -> None:
