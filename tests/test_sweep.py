@@ -227,6 +227,30 @@ BAD_SWEEPS = [
         "rules.force_overshoot_N",
         "expected a comparison",
     ),
+    (
+        {"controllers": ["ibvs"], "rules": {"settled_force_error_N": "abs 0.2"}},
+        "rules.settled_force_error_N",
+        "or of the magnitude ('abs <= 0.2')",
+    ),
+    (
+        {"controllers": ["ibvs"], "cases": [{"name": "x", "rules": {"release_time_s": "<= 1"}}]},
+        "cases.0.rules.release_time_s",
+        "add a rule on release_time_s to the sweep's rules",
+    ),
+    (
+        {
+            "controllers": ["ibvs"],
+            "rules": {"release_time_s": "<= 0.3"},
+            "cases": [{"name": "x"}, {"name": "y", "rules": {"release_time_s": "below 1"}}],
+        },
+        "cases.1.rules.release_time_s",
+        "expected a comparison",
+    ),
+    (
+        {"controllers": ["ibvs"], "columns": ["convergence_time_s", "settle_error_N"]},
+        "columns.1",
+        "unknown metric",
+    ),
     ({"controllers": ["ibvs"], "scenario": "no_such_scenario"}, "scenario", "not found"),
     # the effective scenarios, checked by the scenario loader before any run
     (
@@ -593,3 +617,73 @@ def test_a_published_page_holds_the_rules_and_cases_and_nothing_of_the_folder(
             page.split(section)[1].split("\n## ")[0] == summary.split(section)[1].split("\n## ")[0]
         )
     assert str(out) not in page and "## Worst runs" not in page and ".png" not in page
+
+
+def test_rules_on_the_magnitude_per_case_thresholds_and_the_cases_columns(tmp_path: Path) -> None:
+    body = {
+        "controllers": ["ibvs"],
+        "cases": [
+            {"name": "quiet"},
+            {
+                "name": "noisy",
+                "set": {"force_sensor.noise_std_N": 0.1},
+                "seeds": [0, 1],
+                "rules": {"peak_force_above_command_N": "<= 0.8"},  # 0.5 + 3 sigma
+            },
+        ],
+        "rules": {"settled_force_error_N": "abs <= 0.2", "peak_force_above_command_N": "<= 0.5"},
+        "columns": ["peak_force_above_command_N", "settled_force_error_N"],
+    }
+    plan = load_sweep(write_sweep(tmp_path, body))
+    settled, peak = plan.rules
+    assert settled.text == "|settled_force_error_N| <= 0.2"
+    assert [settled.passes(v) for v in (-0.15, 0.2, -0.25, 0.21, None, math.nan)] == [
+        True,
+        True,
+        False,
+        False,
+        False,
+        False,
+    ]
+    assert settled.badness(-0.5) == pytest.approx(0.3)
+    assert plan.rule_for(peak, "quiet") is peak and plan.rule_for(peak, None) is peak
+    assert plan.rule_for(peak, "noisy").threshold == 0.8
+    assert plan.rule_for(settled, "noisy") is settled
+    values = {  # (case, seed) -> (peak above F_d, settled error)
+        ("quiet", 0): (0.6, -0.25),  # fails both
+        ("noisy", 0): (0.7, -0.15),  # passes both, with the case's 0.8 N
+        ("noisy", 1): (0.85, 0.19),  # fails the case's 0.8 N
+    }
+    rows = {}
+    for run in plan.runs:
+        above, error = values[(run.case, run.seed)]
+        rows[run.key] = {
+            "key": run.key,
+            "controller": run.controller,
+            "seed": run.seed,
+            "case": run.case,
+            "status": "completed",
+            "peak_force_above_command_N": above,
+            "settled_force_error_N": error,
+            "convergence_time_s": 0.5,
+        }
+    summary = write_report(tmp_path, plan, rows).read_text()
+    assert "| `|settled_force_error_N| <= 0.2` | ibvs | 2 | 3 | 66.7% |" in summary
+    assert "| `peak_force_above_command_N <= 0.5` (cases' own below) | ibvs | 1 | 3 | 33.3% |" in (
+        summary
+    )
+    assert "- noisy: `peak_force_above_command_N <= 0.8`" in summary
+    cases = summary.split("## Cases")[1].split("\n## ")[0]
+    table = [x for x in cases.splitlines() if x.startswith("| ")]
+    assert table[0] == (
+        "| case | controller | runs | pass all rules | peak_force_above_command_N "
+        "| settled_force_error_N |"
+    )
+    assert table[1:] == [
+        "| quiet | ibvs | 1 | 0 | 0.6 | -0.25 |",
+        "| noisy | ibvs | 2 | 1 | 0.775 (0.85) | 0.02 (0.19) |",
+    ]
+    # the worst runs by their own threshold: 0.6 N is 0.1 N past 0.5 N, 0.85 N 0.05 N past 0.8 N
+    worst = summary.split("## Worst runs of `peak_force_above_command_N <= 0.5`")[1]
+    lines = [x for x in worst.split("\n## ")[0].splitlines() if x.startswith("- ")]
+    assert ["case=quiet" in lines[0], "case=noisy" in lines[1], len(lines)] == [True, True, 2]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +92,7 @@ def pass_rate_heatmap(
     y_key: str,
     controllers: Sequence[str],
     folder: Path,
+    passes: Callable[[dict[str, Any]], bool] | None = None,
 ) -> Path | None:
     """The pass rate of a rule on a two-parameter grid, one panel per controller.
 
@@ -105,6 +106,8 @@ def pass_rate_heatmap(
         y_key: The varied key along y (numbers).
         controllers: The controllers, one panel each.
         folder: Where ``heatmap-<metric>.png`` goes.
+        passes: Whether a row passes (default: it completed and ``rule`` passes its metric;
+            the report gives one that applies a case's own threshold).
 
     Returns:
         The file, or None if the grid values are not numbers.
@@ -129,7 +132,9 @@ def pass_rate_heatmap(
                 ]
                 if cell:
                     passed = sum(
-                        r.get("status") == "completed" and rule.passes(r.get(rule.metric))
+                        passes(r)
+                        if passes is not None
+                        else r.get("status") == "completed" and rule.passes(r.get(rule.metric))
                         for r in cell
                     )
                     rate[i, j] = passed / len(cell)

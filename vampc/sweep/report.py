@@ -11,6 +11,7 @@ for a sweep with exactly two grid axes. Every file is written atomically.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Sequence
@@ -22,7 +23,7 @@ import numpy as np
 from vampc._io import atomic_write_text
 from vampc.sweep.figures import is_number, metric_figure, pass_rate_heatmap
 from vampc.sweep.metrics import is_metric_column
-from vampc.sweep.spec import Run, SweepPlan
+from vampc.sweep.spec import Rule, Run, SweepPlan
 
 __all__ = ["CASE_METRICS", "DEFAULT_FIGURE_METRICS", "percentiles", "write_report"]
 
@@ -31,16 +32,19 @@ DEFAULT_FIGURE_METRICS = (
     "convergence_time_s",
     "force_overshoot_N",
     "force_rms_error_N",
+    "peak_force_above_command_N",
+    "settled_force_error_N",
     "max_commanded_torque_Nm",
     "torque_limit_violation_Nm",
     "image_rms_error_px",
 )
-#: Metrics of the per-case table (besides those of the rules): the robustness table's columns
-#: that today's metrics give.
+#: Metrics of the per-case table (besides those of the rules) unless the sweep file lists its
+#: ``columns``: the columns of issue 8's robustness table.
 CASE_METRICS = (
     "convergence_time_s",
-    "force_overshoot_N",
-    "peak_normal_force_N",
+    "peak_force_above_command_N",
+    "settled_force_error_N",
+    "release_time_s",
     "max_commanded_torque_Nm",
     "torque_limit_violation_Nm",
     "image_bound_violation_px",
@@ -200,12 +204,23 @@ def _rules_section(
         "|---|---|---|---|---|",
     ]
     for rule in plan.rules:
+        own = any(rule.metric in rules for rules in plan.case_rules.values())
+        text = f"`{rule.text}`" + (" (cases' own below)" if own else "")
         for c in controllers:
             rows_c = [r for r in table if r["controller"] == c]
-            passed = sum(_passes(rule, r) for r in rows_c)
+            passed = sum(_passes(plan, rule, r) for r in rows_c)
             rate = f"{passed / len(rows_c):.1%}" if rows_c else "n/a"
-            lines.append(f"| `{rule.text}` | {c} | {passed} | {len(rows_c)} | {rate} |")
-    return [*lines, ""]
+            lines.append(f"| {text} | {c} | {passed} | {len(rows_c)} | {rate} |")
+    lines.append("")
+    if plan.case_rules:
+        lines += [
+            "Cases with their own thresholds (they replace the rule above for their runs):",
+            "",
+        ]
+        for case, rules in plan.case_rules.items():
+            lines.append(f"- {case}: " + ", ".join(f"`{r.text}`" for r in rules.values()))
+        lines.append("")
+    return lines
 
 
 def _cell(rows: list[dict[str, Any]], metric: str) -> str:
@@ -221,11 +236,14 @@ def _cell(rows: list[dict[str, Any]], metric: str) -> str:
 
 
 def _cases_section(plan: SweepPlan, table: list[dict[str, Any]]) -> list[str]:
-    """One row per case and controller: runs, runs passing every rule, and the median (max)
-    of the rule metrics and :data:`CASE_METRICS` over its runs (seeds, samples, grid)."""
+    """One row per case and controller: runs, runs passing every rule (the case's own
+    thresholds where it sets them), and the median (max) of the sweep's ``columns`` (default:
+    the rule metrics and :data:`CASE_METRICS`) over its runs (seeds, samples, grid)."""
     if not plan.spec.cases:
         return []
-    metrics = list(dict.fromkeys([*(r.metric for r in plan.rules), *CASE_METRICS]))
+    metrics = plan.spec.columns or list(
+        dict.fromkeys([*(r.metric for r in plan.rules), *CASE_METRICS])
+    )
     lines = [
         "## Cases",
         "",
@@ -240,7 +258,7 @@ def _cases_section(plan: SweepPlan, table: list[dict[str, Any]]) -> list[str]:
             rows = [r for r in table if r.get("case") == case.name and r["controller"] == c]
             if not rows:
                 continue
-            passed = sum(all(_passes(rule, r) for rule in plan.rules) for r in rows)
+            passed = sum(all(_passes(plan, rule, r) for rule in plan.rules) for r in rows)
             cells = " | ".join(
                 _cell([r for r in rows if r.get("status") == "completed"], m) for m in metrics
             )
@@ -248,8 +266,15 @@ def _cases_section(plan: SweepPlan, table: list[dict[str, Any]]) -> list[str]:
     return [*lines, ""]
 
 
-def _passes(rule: Any, row: dict[str, Any]) -> bool:
-    return row.get("status") == "completed" and bool(rule.passes(row.get(rule.metric)))
+def _passes(plan: SweepPlan, rule: Rule, row: dict[str, Any]) -> bool:
+    """Whether a row passes ``rule`` (its case's own threshold on that metric, if any)."""
+    own = plan.rule_for(rule, row.get("case"))
+    return row.get("status") == "completed" and own.passes(row.get(rule.metric))
+
+
+def _badness(plan: SweepPlan, rule: Rule, row: dict[str, Any]) -> float:
+    """How far a row is on the failing side of ``rule`` (its case's own threshold, if any)."""
+    return plan.rule_for(rule, row.get("case")).badness(row.get(rule.metric))
 
 
 def _worst_sections(
@@ -258,12 +283,12 @@ def _worst_sections(
     lines: list[str] = []
     n = plan.spec.worst_runs
     for rule in plan.rules:
-        failing = [r for r in table if not _passes(rule, r)]
+        failing = [r for r in table if not _passes(plan, rule, r)]
         lines += [f"## Worst runs of `{rule.text}`", ""]
         if not failing:
             lines += ["Every run passes.", ""]
             continue
-        failing.sort(key=lambda r: rule.badness(r.get(rule.metric)), reverse=True)
+        failing.sort(key=functools.partial(_badness, plan, rule), reverse=True)
         lines.append(f"{len(failing)} runs fail; the worst {min(n, len(failing))}:")
         lines.append("")
         for row in failing[:n]:
@@ -301,7 +326,8 @@ def _figures_section(
     grid = [k for k in plan.grid_keys if len({str(r.get(k)) for r in table}) > 1]
     if len(grid) == 2:
         for rule in plan.rules:
-            figure = pass_rate_heatmap(table, rule, grid[0], grid[1], controllers, out)
+            passes = functools.partial(_passes, plan, rule)
+            figure = pass_rate_heatmap(table, rule, grid[0], grid[1], controllers, out, passes)
             if figure is not None:
                 files.append(figure)
     if not files:

@@ -2,9 +2,10 @@
 
 A sweep file (YAML, docs/sweeps.md) names a base scenario, the controllers, the seeds, the varied
 scenario keys (``vary``: a grid, a range or a distribution each), optional named ``cases`` (sets
-of overrides, one row of a table each) and pass/fail ``rules`` on the metrics. It is validated
-like a scenario: unknown keys and wrong types are refused with one line naming the file and the
-key (:class:`~vampc.errors.ConfigError`).
+of overrides, one row of a table each, with their own rule thresholds if need be), pass/fail
+``rules`` on the metrics (on a metric or its magnitude) and the ``columns`` of the cases table.
+It is validated like a scenario: unknown keys and wrong types are refused with one line naming
+the file and the key (:class:`~vampc.errors.ConfigError`).
 
 Expansion: the grid axes (lists and ranges) and the cases are crossed; the distributions are
 drawn jointly (they share one ``samples`` count: sample i takes the i-th draw of each, from a
@@ -62,7 +63,7 @@ MAX_RUNS = 1_000_000
 #: Most values one range axis may give.
 _MAX_RANGE_VALUES = 100_000
 _SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)$")
-_RULE = re.compile(r"^\s*(<=|>=|==|<|>)\s*(\S+)\s*$")
+_RULE = re.compile(r"^\s*(abs\s+)?(<=|>=|==|<|>)\s*(\S+)\s*$")
 _COMPARE: dict[str, Callable[[float, float], bool]] = {
     "<=": operator.le,
     "<": operator.lt,
@@ -82,11 +83,15 @@ class Case:
         set: Dotted scenario key -> value, as in ``vary`` but one value each.
         seeds: The case's own seeds (e.g. several for a noisy case, one for a noise-free one);
             default the sweep's ``seeds``.
+        rules: The case's own thresholds: metric -> comparison (as in the sweep's ``rules``),
+            replacing the sweep's rule on that metric for the case's runs (e.g. a bound that
+            allows 3 sigma of the case's noise); the metric must have a sweep rule.
     """
 
     name: str
     set: dict[str, Any] = Field(default_factory=dict)
     seeds: list[NonNegativeInt] | None = None
+    rules: dict[str, str] = Field(default_factory=dict)
 
 
 @params_dataclass
@@ -103,8 +108,11 @@ class SweepFile:
             ``{uniform|normal|log_uniform: [a, b], samples: n}`` (normal: mean and standard
             deviation; the distributions share one ``samples``).
         cases: Named sets of overrides, crossed with ``vary`` (default: none).
-        rules: Metric -> a comparison with a number (``"<= 0"``); a run passes a rule when its
-            metric is a number that satisfies it.
+        rules: Metric -> a comparison with a number (``"<= 0"``), or of the metric's magnitude
+            (``"abs <= 0.2"``: a two-sided bound); a run passes a rule when its metric is a
+            number that satisfies it.
+        columns: The metric columns of the cases table, in order (default: the rules' metrics,
+            then :data:`vampc.sweep.report.CASE_METRICS`).
         sample_seed: Seed of the generator that draws the distributions (integer >= 0).
         name: The sweep's name (default: the file's stem).
         description: One line for the report.
@@ -120,6 +128,7 @@ class SweepFile:
     vary: dict[str, Any] = Field(default_factory=dict)
     cases: list[Case] = Field(default_factory=list)
     rules: dict[str, str] = Field(default_factory=dict)
+    columns: list[str] | None = None
     sample_seed: NonNegativeInt = 0
     name: str | None = None
     description: str = ""
@@ -203,40 +212,50 @@ Axis = GridAxis | RangeAxis | DistributionAxis
 
 @dataclasses.dataclass(frozen=True)
 class Rule:
-    """A pass/fail rule on one metric: ``metric OP threshold``.
+    """A pass/fail rule on one metric: ``metric OP threshold``, or ``|metric| OP threshold``.
 
     Attributes:
         metric: The metric's column (``torque_limit_violation_Nm``, ``mpc_solve_ms.p95``).
         op: ``<=``, ``<``, ``>=``, ``>`` or ``==``.
         threshold: The number compared with.
+        absolute: Compare the metric's magnitude (written ``abs <= 0.2``): a two-sided bound
+            on a signed metric such as ``settled_force_error_N``.
     """
 
     metric: str
     op: str
     threshold: float
+    absolute: bool = False
 
     @property
     def text(self) -> str:
-        """``metric <= 0``."""
-        return f"{self.metric} {self.op} {self.threshold:g}"
+        """``metric <= 0`` (``|metric| <= 0.2`` on the magnitude)."""
+        name = f"|{self.metric}|" if self.absolute else self.metric
+        return f"{name} {self.op} {self.threshold:g}"
+
+    def _number(self, value: Any) -> float:
+        """The value compared (its magnitude if ``absolute``), NaN for no number."""
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            return math.nan
+        return abs(float(value)) if self.absolute else float(value)
 
     def passes(self, value: Any) -> bool:
         """Whether a metric value passes (None, NaN, a non-number and a bool fail)."""
-        if isinstance(value, bool) or not isinstance(value, int | float):
+        number = self._number(value)
+        if math.isnan(number):
             return False
-        if math.isnan(value):
-            return False
-        return _COMPARE[self.op](float(value), self.threshold)
+        return _COMPARE[self.op](number, self.threshold)
 
     def badness(self, value: Any) -> float:
         """How far a value is on the failing side (larger is worse; +inf for no number)."""
-        if isinstance(value, bool) or not isinstance(value, int | float) or math.isnan(value):
+        number = self._number(value)
+        if math.isnan(number):
             return math.inf
         if self.op in ("<=", "<"):
-            return float(value) - self.threshold
+            return number - self.threshold
         if self.op in (">=", ">"):
-            return self.threshold - float(value)
-        return abs(float(value) - self.threshold)
+            return self.threshold - number
+        return abs(number - self.threshold)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -273,6 +292,7 @@ class SweepPlan:
         axes: Varied key -> its axis.
         rules: The rules, in the file's order.
         runs: Every run, in expansion order (keys unique).
+        case_rules: Case name -> its own rules by metric (the cases' ``rules``).
     """
 
     file: Path
@@ -283,6 +303,14 @@ class SweepPlan:
     axes: dict[str, Axis]
     rules: tuple[Rule, ...]
     runs: tuple[Run, ...]
+    case_rules: dict[str, dict[str, Rule]] = dataclasses.field(default_factory=dict)
+
+    def rule_for(self, rule: Rule, case: str | None) -> Rule:
+        """The rule that judges a run of ``case`` on ``rule``'s metric: the case's own, if it
+        sets one, else ``rule``."""
+        if case is None:
+            return rule
+        return self.case_rules.get(case, {}).get(rule.metric, rule)
 
     @property
     def grid_keys(self) -> list[str]:
@@ -433,7 +461,7 @@ def _parse_axis(value: Any, key: str, file: Path) -> Axis:
     )
 
 
-def _parse_rule(metric: str, text: str, file: Path) -> Rule:
+def _check_metric(metric: str, file: Path, key: str) -> None:
     from vampc.sweep.metrics import is_metric_column
 
     if not is_metric_column(metric):
@@ -441,23 +469,28 @@ def _parse_rule(metric: str, text: str, file: Path) -> Rule:
             "unknown metric; use a key of metrics.json (docs/sweeps.md lists them), nested ones "
             "as mpc_solve_ms.p95",
             file=file,
-            key=f"rules.{metric}",
+            key=key,
         )
+
+
+def _parse_rule(metric: str, text: str, file: Path, where: str = "rules") -> Rule:
+    key = f"{where}.{metric}"
+    _check_metric(metric, file, key)
     match = _RULE.match(str(text))
     threshold = math.nan
     if match is not None:
         try:
-            threshold = float(match.group(2))
+            threshold = float(match.group(3))
         except ValueError:
             match = None
     if match is None or not math.isfinite(threshold):
         raise ConfigError(
             f"expected a comparison with a finite number ('<= 0', '< 1.2', '>= 0.5', '== 0'), "
-            f"got {text!r}",
+            f"or of the magnitude ('abs <= 0.2'), got {text!r}",
             file=file,
-            key=f"rules.{metric}",
+            key=key,
         )
-    return Rule(metric, match.group(1), threshold)
+    return Rule(metric, match.group(2), threshold, absolute=match.group(1) is not None)
 
 
 def load_sweep(path: str | Path) -> SweepPlan:
@@ -534,6 +567,20 @@ def load_sweep(path: str | Path) -> SweepPlan:
     if len({c.name for c in spec.cases}) != len(spec.cases):
         raise ConfigError("case names must be unique", file=file, key="cases")
     rules = tuple(_parse_rule(m, t, file) for m, t in spec.rules.items())
+    case_rules: dict[str, dict[str, Rule]] = {}
+    for i, case in enumerate(spec.cases):
+        for metric, text in case.rules.items():
+            rule = _parse_rule(metric, text, file, where=f"cases.{i}.rules")
+            if metric not in spec.rules:
+                raise ConfigError(
+                    "a case's rule replaces the sweep's rule on the same metric: add a rule on "
+                    f"{metric} to the sweep's rules",
+                    file=file,
+                    key=f"cases.{i}.rules.{metric}",
+                )
+            case_rules.setdefault(case.name, {})[metric] = rule
+    for i, column in enumerate(spec.columns or []):
+        _check_metric(column, file, f"columns.{i}")
     base = _read_yaml(scenario_path)
     if not isinstance(base, dict):
         raise ConfigError("a scenario must be a mapping of keys", file=scenario_path)
@@ -546,6 +593,7 @@ def load_sweep(path: str | Path) -> SweepPlan:
         axes=axes,
         rules=rules,
         runs=(),
+        case_rules=case_rules,
     )
     return dataclasses.replace(plan, runs=tuple(expand(plan, base)))
 
