@@ -6,16 +6,23 @@
 # the controller share one model, so these would change the truth, not the model): wall
 # stiffness x0.3 / x3 and plane offset +-5 mm (the controller's environment), link masses
 # +-10 % (its robot), focal length +-5 %, principal point +-10 px, camera pose 1 cm / 1 degree
-# (its camera). The columns settled force error and release time need issue 8's metrics.
+# (its camera).
+#
+# Rules: issue 8's targets for `proposed`. The force bound allows 3 sigma of the force noise
+# (0.5 + 3 sigma N) and the settled force 0.4 N at 0.3 N of noise: the noisy cases set their
+# own thresholds (`rules:` in a case replaces the sweep's rule on that metric).
 description: "Robustness of the paper case to sensor noise, bias, torque limit and start pose (the model-mismatch rows of issue 8 come with its mismatch keys)"
 scenario: ../scenarios/two_link_paper.yaml
 controllers: [proposed, classical, pvfc]
 seeds: [0]
 cases:
   - {name: nominal}
-  - {name: force noise 0.02 N, set: {force_sensor.noise_std_N: 0.02}, seeds: [0, 1, 2]}
-  - {name: force noise 0.1 N, set: {force_sensor.noise_std_N: 0.1}, seeds: [0, 1, 2]}
-  - {name: force noise 0.3 N, set: {force_sensor.noise_std_N: 0.3}, seeds: [0, 1, 2]}
+  - {name: force noise 0.02 N, set: {force_sensor.noise_std_N: 0.02}, seeds: [0, 1, 2],
+     rules: {peak_force_above_command_N: "<= 0.56"}}
+  - {name: force noise 0.1 N, set: {force_sensor.noise_std_N: 0.1}, seeds: [0, 1, 2],
+     rules: {peak_force_above_command_N: "<= 0.8"}}
+  - {name: force noise 0.3 N, set: {force_sensor.noise_std_N: 0.3}, seeds: [0, 1, 2],
+     rules: {peak_force_above_command_N: "<= 1.4", settled_force_error_N: "abs <= 0.4"}}
   - {name: force bias +0.2 N, set: {force_sensor.bias_N: [0.2, 0.0, 0.0]}}
   - {name: force bias -0.2 N, set: {force_sensor.bias_N: [-0.2, 0.0, 0.0]}}
   - {name: pixel noise 1 px, set: {camera.pixel_noise_std_px: 1.0}, seeds: [0, 1, 2]}
@@ -24,8 +31,18 @@ cases:
   - {name: "start q0 + (-0.1, 0.1) rad", set: {initial_state.q_rad: [0.9471975511965976, -0.9471975511965976]}}
   - {name: "start q0 + (0, -0.2) rad", set: {initial_state.q_rad: [1.0471975511965976, -1.2471975511965976]}}
 publish: ../docs/robustness.md              # the table page, rewritten by each run of this sweep
-rules:
+rules:                                    # issue 8, item 6: what every `proposed` row must show
   torque_limit_violation_Nm: "<= 0"
   image_bound_violation_px: "<= 0"
   convergence_time_s: "<= 1.2"
-  force_overshoot_N: "<= 0.5"          # delta_f of Eq. 28; issue 8 allows + 3 sigma of the noise
+  peak_force_above_command_N: "<= 0.5"    # F <= F_d + delta_f at all times (delta_f of Eq. 28)
+  settled_force_error_N: "abs <= 0.2"     # mean F - F_d over a segment's last second
+  release_time_s: "<= 0.3"                # under 0.1 N within 0.3 s once F_d returns to 0
+columns:                                  # the robustness table's columns (issue 8, item 6)
+  - convergence_time_s
+  - peak_force_above_command_N
+  - settled_force_error_N
+  - release_time_s
+  - max_commanded_torque_Nm
+  - torque_limit_violation_Nm
+  - image_bound_violation_px

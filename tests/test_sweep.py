@@ -17,6 +17,7 @@ from typing import Any
 import pytest
 import yaml
 
+from vampc.analysis.metrics import METRIC_DESCRIPTIONS
 from vampc.cli.main import main
 from vampc.errors import ConfigError
 from vampc.sweep.metrics import TIMING_COLUMNS
@@ -675,6 +676,8 @@ def test_rules_on_the_magnitude_per_case_thresholds_and_the_cases_columns(tmp_pa
     assert "- noisy: `peak_force_above_command_N <= 0.8`" in summary
     cases = summary.split("## Cases")[1].split("\n## ")[0]
     table = [x for x in cases.splitlines() if x.startswith("| ")]
+    assert f"- `release_time_s`: {METRIC_DESCRIPTIONS['release_time_s']}" not in cases
+    assert f"- `settled_force_error_N`: {METRIC_DESCRIPTIONS['settled_force_error_N']}" in cases
     assert table[0] == (
         "| case | controller | runs | pass all rules | peak_force_above_command_N "
         "| settled_force_error_N |"

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from vampc._io import atomic_write_text
+from vampc.analysis.metrics import METRIC_DESCRIPTIONS
 from vampc.sweep.figures import is_number, metric_figure, pass_rate_heatmap
 from vampc.sweep.metrics import is_metric_column
 from vampc.sweep.spec import Rule, Run, SweepPlan
@@ -263,6 +264,10 @@ def _cases_section(plan: SweepPlan, table: list[dict[str, Any]]) -> list[str]:
                 _cell([r for r in rows if r.get("status") == "completed"], m) for m in metrics
             )
             lines.append(f"| {case.name} | {c} | {len(rows)} | {passed} | {cells} |")
+    described = [m for m in metrics if m in METRIC_DESCRIPTIONS]
+    if described:
+        lines += ["", "Columns:", ""]
+        lines += [f"- `{m}`: {METRIC_DESCRIPTIONS[m]}" for m in described]
     return [*lines, ""]
 
 
