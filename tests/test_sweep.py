@@ -637,7 +637,7 @@ def test_rules_on_the_magnitude_per_case_thresholds_and_the_cases_columns(tmp_pa
     }
     plan = load_sweep(write_sweep(tmp_path, body))
     settled, peak = plan.rules
-    assert settled.text == "|settled_force_error_N| <= 0.2"
+    assert settled.text == "abs(settled_force_error_N) <= 0.2"
     assert [settled.passes(v) for v in (-0.15, 0.2, -0.25, 0.21, None, math.nan)] == [
         True,
         True,
@@ -669,7 +669,7 @@ def test_rules_on_the_magnitude_per_case_thresholds_and_the_cases_columns(tmp_pa
             "convergence_time_s": 0.5,
         }
     summary = write_report(tmp_path, plan, rows).read_text()
-    assert "| `|settled_force_error_N| <= 0.2` | ibvs | 2 | 3 | 66.7% |" in summary
+    assert "| `abs(settled_force_error_N) <= 0.2` | ibvs | 2 | 3 | 66.7% |" in summary
     assert "| `peak_force_above_command_N <= 0.5` (cases' own below) | ibvs | 1 | 3 | 33.3% |" in (
         summary
     )

@@ -26,8 +26,10 @@ METRIC_DESCRIPTIONS: dict[str, str] = {
     "force_rms_error_N": "RMS of F_d - F_n while a command is active, N",
     "peak_normal_force_N": "largest normal contact force of the run, N",
     # issue 8: the force bound at all times, the settled force, the release, the landing
-    "peak_force_above_command_N": "largest F_n - F_d over the whole run (approach, contact and "
-    "release: the bound F_n <= F_d + delta_f holds at all times), N (0 if never above)",
+    "peak_force_above_command_N": "largest F_n - F_d over the whole run, landing and after the "
+    "release included (the bound F_n <= F_d + delta_f at all times), N (0 if never above); a "
+    "step down of F_d is followed by the release, left to release_time_s: until F_n first falls "
+    "under F_d + metrics.release_force_N",
     "settled_force_error_N": "mean of F_n - F_d over the last metrics.settle_window_s of each "
     "segment with F_d > 0 (the whole segment if shorter); the largest in magnitude, signed, N "
     "(null: no such segment ended within the run)",

@@ -229,8 +229,9 @@ class Rule:
 
     @property
     def text(self) -> str:
-        """``metric <= 0`` (``|metric| <= 0.2`` on the magnitude)."""
-        name = f"|{self.metric}|" if self.absolute else self.metric
+        """``metric <= 0`` (``abs(metric) <= 0.2`` on the magnitude: no ``|``, which would split
+        a Markdown table's cell)."""
+        name = f"abs({self.metric})" if self.absolute else self.metric
         return f"{name} {self.op} {self.threshold:g}"
 
     def _number(self, value: Any) -> float:
