@@ -78,6 +78,7 @@ def test_parameters_nest_and_build_the_programme(context: ControllerContext) -> 
         "force_tolerance_N": 0.25,
         "rate_Hz": 25,
         "admittance": {"kp": 1e-3, "stiffness_N_per_m": 100.0},
+        "force_reference": None,  # the paper's generator, which reads the admittance gains
         "sqp": {"mode": "sqp", "max_iterations": 4, "step_tolerance_rad_s2": 1e-4},
     }
     params = parse_params(MPCControllerParams, values, where="controller.params.proposed")
@@ -287,7 +288,10 @@ def test_unknown_param_is_refused(context: ControllerContext) -> None:
 def test_step_solves_at_the_mpc_rate_and_runs_the_torque_generator(
     context: ControllerContext,
 ) -> None:
-    ctrl = ProposedMPC(context, MPCControllerParams(sqp=SQPSettings(mode="sqp", deadline_ms=None)))
+    ctrl = ProposedMPC(
+        context,  # the paper's generator: s_r = s_d without force (force_reference: null)
+        MPCControllerParams(force_reference=None, sqp=SQPSettings(mode="sqp", deadline_ms=None)),
+    )
     gen = TorqueGenerator(context.robot, context.torque_limit_Nm)
     out0 = ctrl.step(observe(context, 0.0, Q_START, np.zeros(2)))
     assert out0.solve_ms is not None and out0.info["mpc_solved"]
@@ -430,3 +434,20 @@ def test_an_mpc_rate_above_the_plant_rate_is_refused_before_building(two_link: R
         make_controller("proposed", context, {"rate_Hz": 2000.0})
     assert info.value.key == "controller.params.rate_Hz"
     assert make_controller("proposed", context, {"rate_Hz": 1000.0}).params.rate_Hz == 1000.0
+
+
+def test_the_robust_force_path_refuses_unused_or_unsupported_settings() -> None:
+    with pytest.raises(ConfigError, match=r"proposed\.admittance.*paper's generator only"):
+        parse_params(
+            MPCControllerParams, {"admittance": {"kp": 1e-3}}, where="controller.params.proposed"
+        )
+    with pytest.raises(ConfigError, match=r"proposed\.force_reference.*needs force_estimation"):
+        parse_params(
+            MPCControllerParams, {"force_estimation": None}, where="controller.params.proposed"
+        )
+    paper = parse_params(
+        MPCControllerParams,
+        {"force_estimation": None, "force_reference": None, "admittance": {"kp": 1e-3}},
+        where="controller.params.proposed",
+    )
+    assert paper.admittance is not None and paper.admittance.kp == 1e-3

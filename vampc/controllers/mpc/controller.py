@@ -41,7 +41,7 @@ from types import MappingProxyType
 from typing import Any, ClassVar, Literal, get_args
 
 import numpy as np
-from pydantic import field_validator
+from pydantic import field_validator, model_validator
 
 from vampc.controllers.admittance import AdmittanceParams, VisualAdmittance
 from vampc.controllers.base import (
@@ -52,6 +52,8 @@ from vampc.controllers.base import (
     Observation,
     register_controller,
 )
+from vampc.controllers.force_estimation import ForceEstimate, ForceEstimationParams, ForceEstimator
+from vampc.controllers.force_reference import ForceReference, ForceReferenceParams
 from vampc.controllers.mpc.problem import (
     MPCProgramme,
     MPCProgrammeParams,
@@ -64,11 +66,14 @@ from vampc.controllers.mpc.problem import (
 )
 from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.controllers.torque_generator import TorqueGenerator
-from vampc.params import Bool, PositiveNum, params_dataclass
+from vampc.errors import ConfigError
+from vampc.model.contact import find_contact_plane
+from vampc.params import Bool, NonNegativeNum, PositiveNum, params_dataclass
 
 __all__ = [
     "SOLVERS",
     "ClassicalMPC",
+    "ClassicalMPCParams",
     "MPCController",
     "MPCControllerParams",
     "MPCStep",
@@ -133,7 +138,34 @@ class MPCControllerParams(MPCProgrammeParams):
     solver: SolverName = "proxsuite"
     warm_start_shift: Bool = True
     admittance: AdmittanceParams | None = AdmittanceParams()
+    force_estimation: ForceEstimationParams | None = ForceEstimationParams()
+    force_reference: ForceReferenceParams | None = ForceReferenceParams()
+    contact_feedforward_margin_N: NonNegativeNum = 0.5
     sqp: SQPSettings = SQPSettings()
+
+    @model_validator(mode="after")
+    def _force_path_consistent(self) -> MPCControllerParams:
+        if self.force_reference is not None and self.force_estimation is None:
+            raise ConfigError(
+                "the force reference places the reference in the estimated wall: it needs "
+                "force_estimation (force_estimation: {} for its defaults), or set "
+                "force_reference: null for the paper's generator",
+                key="force_reference",
+            )
+        admittance = self.admittance
+        if (
+            self.force_reference is not None
+            and admittance is not None
+            and admittance != AdmittanceParams()
+        ):
+            raise ConfigError(
+                "the admittance gains (Eq. 16-19) are used by the paper's generator only; with "
+                "force_reference (the default) the correction has its own law "
+                "(force_reference.correction_time_constant_s): set force_reference: null to use "
+                "these gains, or leave admittance at its defaults",
+                key="admittance",
+            )
+        return self
 
     @field_validator("admittance", mode="before")
     @classmethod
@@ -190,6 +222,42 @@ def make_solver(
     from vampc.controllers.mpc.sqp import SQPSolver
 
     return SQPSolver(context, programme, params.sqp)
+
+
+def _prior_stiffness_N_per_m(context: ControllerContext, params: MPCControllerParams) -> float:
+    """The estimator's prior: the controller's plane along the command, else ``k_fm_N_per_m``."""
+    plane = find_contact_plane(context.environment, context.force_command.direction_world)
+    if plane is not None and plane.stiffness_N_per_m > 0.0:
+        return float(plane.stiffness_N_per_m)
+    return float(params.k_fm_N_per_m)
+
+
+def contact_feedforward_N(
+    estimate: ForceEstimate, direction_world: FloatArray, margin_N: float
+) -> FloatArray:
+    """The contact force the torque generator compensates, ``J^T F`` (beyond the paper).
+
+    ``F = d clip(k_est max(0, pen), F_f, F_f + margin)`` with ``F_f = max(0, F_filtered . d)``:
+    the estimated wall's force at the measured joints (no noise, no filter lag), kept between
+    the filtered measured force and that force plus ``margin_N``. The upper cap stops an
+    over-estimated stiffness from pushing the tool in by more than the margin (a negative spring
+    of ``k_est - k``); the lower one compensates a touch the estimator has not yet called contact
+    (a light touch would otherwise hold the tool back for ever). The paper compensates the raw
+    measured force, which puts the sensor noise straight into the torque and, once filtered,
+    acts as a damper of ``k tau_filter`` on the tool.
+
+    Args:
+        estimate: The force estimator's estimate at this sample.
+        direction_world: Unit force direction d, world.
+        margin_N: The cap's margin over the filtered measured normal force, N.
+
+    Returns:
+        The force on the environment, world, N, shape (3,).
+    """
+    measured_N = max(estimate.normal_force_N, 0.0)
+    model_N = estimate.stiffness_N_per_m * max(0.0, estimate.penetration_m)
+    force_N = min(max(model_N, measured_N), measured_N + margin_N)
+    return np.asarray(direction_world, dtype=float) * force_N
 
 
 @dataclass(frozen=True, eq=False)
@@ -254,8 +322,26 @@ class MPCController(Controller):
         self.solver: MPCSolver = make_solver(context, self.programme, p)
         self.torque_generator = TorqueGenerator(context.robot, context.torque_limit_Nm)
         self.admittance = (
-            VisualAdmittance(context, p.admittance) if p.admittance is not None else None
+            VisualAdmittance(context, p.admittance)
+            if p.admittance is not None and p.force_reference is None
+            else None
         )
+        self.force_reference = (
+            ForceReference(context, p.force_reference)
+            if p.admittance is not None and p.force_reference is not None
+            else None
+        )
+        self.force_estimator = (
+            None
+            if p.force_estimation is None
+            else ForceEstimator(
+                context.environment,
+                p.force_estimation,
+                prior_stiffness_N_per_m=_prior_stiffness_N_per_m(context, p),
+                rate_Hz=context.plant_rate_Hz,
+            )
+        )
+        self._estimate: ForceEstimate | None = None
         self.on_step = on_step
         self.mpc_period_s = 1.0 / p.rate_Hz
         self._plant_dt_s = 1.0 / context.plant_rate_Hz
@@ -271,6 +357,11 @@ class MPCController(Controller):
         self.solver.reset()
         if self.admittance is not None:
             self.admittance.reset()
+        if self.force_reference is not None:
+            self.force_reference.reset()
+        if self.force_estimator is not None:
+            self.force_estimator.reset()
+        self._estimate = None
         self.solution: MPCSolution | None = None
         # (u_0, the info's entries of the solution) of the last solve; set by _solve before
         # the first use.
@@ -287,11 +378,23 @@ class MPCController(Controller):
             q_frame = obs.q if obs.camera_q is None else obs.camera_q
             self._q_frame = np.array(q_frame, dtype=float)
             self._frame_time_s = obs.camera_time_s
-        offset = (
-            self.admittance.update(obs, self._plant_dt_s)
-            if self.admittance is not None
-            else self._zero_offset
-        )
+        estimate = None
+        if self.force_estimator is not None:
+            # Filter, tare, contact and the wall's estimate (docs/force_estimation.md).
+            position = self.context.robot.ee_position(obs.q)
+            estimate = self._estimate = self.force_estimator.update(
+                obs.force_world_N,
+                obs.force_valid,
+                position,
+                obs.force_direction_world,
+                self._plant_dt_s,
+            )
+        if self.force_reference is not None and estimate is not None:
+            offset = self.force_reference.update(obs, self._plant_dt_s, estimate, position)
+        elif self.admittance is not None:
+            offset = self.admittance.update(obs, self._plant_dt_s)
+        else:
+            offset = self._zero_offset
         s_r = np.asarray(obs.desired_features_px, dtype=float) + offset
         solve_ms = None
         solved = False
@@ -302,7 +405,14 @@ class MPCController(Controller):
         # The parts of the info that change only when the MPC solves (read-only, shared by the
         # calls until the next solve).
         u0, solution_info = self._solution_info
-        command = self.torque_generator.torque(obs.q, obs.dq, u0, obs.force_world_N)
+        force = (
+            obs.force_world_N
+            if estimate is None
+            else contact_feedforward_N(
+                estimate, obs.force_direction_world, self.params.contact_feedforward_margin_N
+            )
+        )
+        command = self.torque_generator.torque(obs.q, obs.dq, u0, force)
         info: dict[str, Any] = {
             "mpc_solved": solved,
             **solution_info,
@@ -333,6 +443,7 @@ class MPCController(Controller):
     def _solve(self, obs: Observation, offset: FloatArray) -> None:
         """Solve the MPC of docs/mpc.md for this observation."""
         start = time.perf_counter()
+        estimate = self._estimate
         p: MPCControllerParams = self.params
         ctx = self.context
         t = obs.t_s
@@ -360,11 +471,25 @@ class MPCController(Controller):
             q0=q0,
             dq0=np.asarray(obs.dq, dtype=float),
             features_px=s0,
-            force_world_N=np.asarray(obs.force_world_N, dtype=float),
+            force_world_N=np.asarray(
+                obs.force_world_N if estimate is None else estimate.force_world_N, dtype=float
+            ),
             force_direction_world=np.asarray(obs.force_direction_world, dtype=float),
             reference_features_px=reference,
             force_upper_N=force_upper,
             force_upper_substeps_N=force_upper_sub,
+            # The wall's estimate: phi0 from the estimated plane at the measured joints (never
+            # from one noisy sample), K the estimated stiffness.
+            initial_penetration_m=(
+                float(estimate.penetration_m)
+                if estimate is not None and estimate.has_contact_model
+                else None
+            ),
+            contact_stiffness_N_per_m=(
+                float(estimate.stiffness_N_per_m)
+                if estimate is not None and estimate.has_contact_model
+                else None
+            ),
         )
         guess = None
         if self.solution is not None:
@@ -409,9 +534,24 @@ class ProposedMPC(MPCController):
     torque_and_force = True
 
 
+@params_dataclass
+class ClassicalMPCParams(MPCControllerParams):
+    """Parameters of ``classical``: those of ``proposed`` with the paper's force path.
+
+    The paper's Controller 2 measures the force raw and generates its reference with the paper's
+    admittance (Eq. 16-19), so ``force_estimation`` and ``force_reference`` default to null here;
+    give them (``{}`` for their defaults) to run the robust force path without the torque and
+    force rows.
+    """
+
+    force_estimation: ForceEstimationParams | None = None
+    force_reference: ForceReferenceParams | None = None
+
+
 @register_controller
 class ClassicalMPC(MPCController):
     """Controller 2: the same MPC without the torque (Eq. 24-25) and force (Eq. 28) rows."""
 
     name = "classical"
+    Params: ClassVar[type] = ClassicalMPCParams
     torque_and_force = False
