@@ -65,7 +65,11 @@ controller:
       prediction_dt_s: 0.1                 # dt of Eq. 23
       force_tolerance_N: 0.5               # delta_f of Eq. 28 (the paper gives no value)
       rate_Hz: 50.0                        # MPC rate, with the camera
-      admittance:                          # Eq. 16-19; `admittance: null` switches it off
+      force_estimation: {}                 # filter, tare, contact, wall estimate (docs/force_estimation.md)
+      force_reference: {}                  # beyond the paper: F_d / k_est + correction, release,
+                                           # soft landing (docs/theory.md); `null`: the paper's
+                                           # generator below, with these gains
+      admittance:                          # Eq. 16-19; `admittance: null`: no force feedback
         kp: 5.0e-4                         # K_p of Eq. 19
         ki_per_s: 6.0e-4                   # K_i
         kd_s: 2.0e-5                       # K_d

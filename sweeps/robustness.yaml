@@ -2,16 +2,13 @@
 # `vampc sweep sweeps/robustness.yaml` rewrites docs/robustness.md (its rules and cases tables); the
 # full report is runs/sweep-robustness/summary.md (docs/sweeps.md).
 #
-# Rows left out until the scenario has the model-mismatch keys of issue 8 (today the plant and
-# the controller share one model, so these would change the truth, not the model): wall
-# stiffness x0.3 / x3 and plane offset +-5 mm (the controller's environment), link masses
-# +-10 % (its robot), focal length +-5 %, principal point +-10 px, camera pose 1 cm / 1 degree
-# (its camera).
+# The model-mismatch rows change the controller's own models (`controller_model:`,
+# docs/scenarios.md "Model mismatch"); the plant, the sensors and the metrics keep the truth.
 #
 # Rules: issue 8's targets for `proposed`. The force bound allows 3 sigma of the force noise
 # (0.5 + 3 sigma N) and the settled force 0.4 N at 0.3 N of noise: the noisy cases set their
 # own thresholds (`rules:` in a case replaces the sweep's rule on that metric).
-description: "Robustness of the paper case to sensor noise, bias, torque limit and start pose (the model-mismatch rows of issue 8 come with its mismatch keys)"
+description: "Robustness of the paper case to sensor noise and bias, model mismatch (wall, robot, camera), torque limit and start pose"
 scenario: ../scenarios/two_link_paper.yaml
 controllers: [proposed, classical, pvfc]
 seeds: [0]
@@ -26,6 +23,17 @@ cases:
   - {name: force bias +0.2 N, set: {force_sensor.bias_N: [0.2, 0.0, 0.0]}}
   - {name: force bias -0.2 N, set: {force_sensor.bias_N: [-0.2, 0.0, 0.0]}}
   - {name: pixel noise 1 px, set: {camera.pixel_noise_std_px: 1.0}, seeds: [0, 1, 2]}
+  - {name: wall stiffness model x0.3, set: {controller_model.environment.stiffness_scale: 0.3}}
+  - {name: wall stiffness model x3, set: {controller_model.environment.stiffness_scale: 3.0}}
+  - {name: wall model 5 mm nearer, set: {controller_model.environment.plane_offset_m: 0.005}}
+  - {name: wall model 5 mm farther, set: {controller_model.environment.plane_offset_m: -0.005}}
+  - {name: link masses model -10 %, set: {controller_model.robot.link_mass_scale: 0.9}}
+  - {name: link masses model +10 %, set: {controller_model.robot.link_mass_scale: 1.1}}
+  - {name: focal length model -5 %, set: {controller_model.camera.focal_length_scale: 0.95}}
+  - {name: focal length model +5 %, set: {controller_model.camera.focal_length_scale: 1.05}}
+  - {name: principal point model +10 px, set: {controller_model.camera.principal_point_offset_px: [10.0, 10.0]}}
+  - {name: camera position model 1 cm, set: {controller_model.camera.position_offset_m: [0.0, 0.0, 0.01]}}
+  - {name: camera rotation model 1 degree, set: {controller_model.camera.rpy_offset_rad: [0.0175, 0.0, 0.0]}}
   - {name: torque limit 18 N m, set: {robot.torque_limit_Nm: 18.0}}
   - {name: "start q0 + (0.1, 0) rad", set: {initial_state.q_rad: [1.1471975511965976, -1.0471975511965976]}}
   - {name: "start q0 + (-0.1, 0.1) rad", set: {initial_state.q_rad: [0.9471975511965976, -0.9471975511965976]}}

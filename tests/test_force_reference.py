@@ -135,16 +135,22 @@ def test_correction_integrates_in_contact_and_is_limited(ctx) -> None:
     assert ref.reference_penetration_m == pytest.approx(12.0 / K_N_PER_M)
 
 
-def test_correction_does_not_grow_while_the_tool_lags(ctx) -> None:
-    ref = make(ctx, correction_gate_N=0.5)
+def test_correction_does_not_grow_while_the_tool_is_still_arriving(ctx) -> None:
+    ref = make(ctx, correction_gate_speed_m_s=0.002)
     obs, position = settle(ref, ctx, 10.0, Contact(10.0, True, 1e-3))
-    # the tool 0.2 mm (2 N at k_est) behind the reference: e_f > 0 but nothing is integrated
-    for _ in range(500):
-        ref.update(obs, DT_S, Contact(8.0, True, 0.8e-3), position)
+    # the tool moving in at 5 mm/s with 8 N: e_f > 0 but nothing is integrated
+    pen = 0.8e-3
+    for _ in range(40):
+        pen += 0.005 * DT_S
+        ref.update(obs, DT_S, Contact(8.0, True, pen), position)
     assert ref.correction_m == 0.0
-    # above F_d the correction decreases at once (nothing to unwind)
-    ref.update(obs, DT_S, Contact(10.6, True, 1.06e-3), position)
-    assert ref.correction_m < 0.0
+    # at rest, short of the force: the correction grows (a steady tracking error is the model's)
+    ref.update(obs, DT_S, Contact(8.0, True, pen), position)
+    assert ref.correction_m > 0.0
+    # above F_d the correction decreases at once, even while arriving (nothing to unwind)
+    before = ref.correction_m
+    ref.update(obs, DT_S, Contact(10.6, True, pen + 0.01 * DT_S), position)
+    assert ref.correction_m < before
 
 
 def test_release_resets_the_correction_and_retreats_at_once(ctx) -> None:

@@ -33,7 +33,8 @@ def scenario_stub(
 ) -> Any:
     """What compute_metrics reads from a Scenario: the metric settings (``metrics`` sets more
     of them), the force command and the robot's joint limits (|q| <= 3 rad, |dq| <= 2 rad/s;
-    joint 1 unlimited)."""
+    joint 1 unlimited). The settle window ends at the segment's end unless ``metrics`` says."""
+    metrics.setdefault("settle_window_lead_s", 0.0)
     limits = SimpleNamespace(
         position_lower_rad=np.array([-3.0, -np.inf]),
         position_upper_rad=np.array([3.0, np.inf]),
@@ -285,6 +286,20 @@ def test_settle_window_from_the_scenario(window_s: float, expected_N: float) -> 
     # is the whole segment (half at 0 N, half at 0.3 N)
     m = compute_metrics(trace_log(pressing), scenario_stub(SEGMENT, settle_window_s=window_s))
     assert m["settled_force_error_N"] == pytest.approx(expected_N, abs=1e-9)
+
+
+def test_settle_window_ends_its_lead_before_the_segment_end() -> None:
+    """The unloading before a step down of F_d is the release, not the settled force."""
+
+    def unloading(t: np.ndarray) -> np.ndarray:  # 10.1 N, then 0 N from 3.85 s (before 4 s)
+        return np.select([t < 2.0, t < 3.85], [0.0, 10.1], 0.0)
+
+    lead = compute_metrics(
+        trace_log(unloading), scenario_stub(SEGMENT, settle_window_lead_s=0.2)
+    )
+    assert lead["settled_force_error_N"] == pytest.approx(0.1)
+    none = compute_metrics(trace_log(unloading), scenario_stub(SEGMENT))
+    assert none["settled_force_error_N"] == pytest.approx(0.85 * 0.1 - 0.15 * 10.0)
 
 
 def test_settled_error_is_the_largest_in_magnitude_with_its_sign() -> None:

@@ -158,15 +158,18 @@ def test_the_log_does_not_depend_on_heap_addresses(malloc_jitter: Path, tmp_path
 
 
 def test_fresh_solvers_solve_a_contact_step_bit_for_bit(paper_scenario) -> None:
-    """The first contact-phase MPC step, solved by 20 solvers allocated at other addresses."""
+    """The first MPC step in contact, solved by 20 solvers allocated at other addresses."""
     controller = build_controller(paper_scenario, "proposed")
     calls = []
     controller.on_step = lambda step: calls.append((step.stage, step.initial_guess))
-    simulate(paper_scenario, controller, duration_s=0.75)
+    simulate(paper_scenario, controller, duration_s=2.6)
     stage, guess = next(
-        (stage, guess) for stage, guess in calls if np.any(stage.force_world_N != 0.0)
+        (stage, guess)
+        for stage, guess in calls
+        if stage.initial_penetration_m is not None and stage.initial_penetration_m > 0.0
     )
-    assert 0.70 <= stage.t_s <= 0.75  # the contact begins at 0.702 s
+    # the approach keeps the release standoff; the contact begins once 10 N is commanded at 2 s
+    assert 2.0 < stage.t_s <= 2.6
     context = controller_context(paper_scenario)
     rng = np.random.default_rng(0)
     solvers, ballast, solutions = [], [], set()

@@ -95,7 +95,7 @@ def test_the_example_expands_to_24_runs() -> None:
     ]
 
 
-@pytest.mark.parametrize(("sweep", "runs"), [("monte_carlo", 200), ("robustness", 57)])
+@pytest.mark.parametrize(("sweep", "runs"), [("monte_carlo", 200), ("robustness", 90)])
 def test_the_shipped_sweeps_are_valid(sweep: str, runs: int) -> None:
     plan = load_sweep(REPO_ROOT / "sweeps" / f"{sweep}.yaml")
     assert len(plan.runs) == runs

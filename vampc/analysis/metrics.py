@@ -30,7 +30,8 @@ METRIC_DESCRIPTIONS: dict[str, str] = {
     "release included (the bound F_n <= F_d + delta_f at all times), N (0 if never above); a "
     "step down of F_d is followed by the release, left to release_time_s: until F_n first falls "
     "under F_d + metrics.release_force_N",
-    "settled_force_error_N": "mean of F_n - F_d over the last metrics.settle_window_s of each "
+    "settled_force_error_N": "mean of F_n - F_d over metrics.settle_window_s ending "
+    "metrics.settle_window_lead_s before the end of each "
     "segment with F_d > 0 (the whole segment if shorter); the largest in magnitude, signed, N "
     "(null: no such segment ended within the run)",
     "release_time_s": "after each segment end where F_d returns to 0: time until F_n falls under "
@@ -264,7 +265,8 @@ def _force_bound_metrics(log: Log, scenario: Scenario) -> dict[str, float | None
     for start, end, _ in pressing:
         if t_last + half_sample < end:  # the run stopped inside the segment
             continue
-        window = (t >= max(start, end - cfg.settle_window_s)) & (t < end)
+        stop = end - cfg.settle_window_lead_s
+        window = (t >= max(start, stop - cfg.settle_window_s)) & (t < stop)
         if window.any():
             error = float(np.mean(fn[window] - fd[window]))
             if settled is None or abs(error) > abs(settled):

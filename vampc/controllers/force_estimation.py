@@ -70,6 +70,12 @@ class ForceEstimationParams:
         contact_on_N: Filtered, tared normal force above which contact begins, N, > 0.
         contact_off_N: Filtered, tared normal force below which contact ends, N, >= 0 and below
             ``contact_on_N``.
+        contact_on_noise_sigmas: The thresholds grow with the sensor: contact begins above
+            ``max(contact_on_N, n sigma_f)`` with ``sigma_f`` the filtered noise's standard
+            deviation (from the raw noise measured in free space and the filter's pole ``a``,
+            ``sigma_f = sigma sqrt((1 - a) / (1 + a))``) and ends below the same threshold
+            scaled by ``contact_off_N / contact_on_N``; n > 0, default 6 (a false contact, which
+            also moves the estimated wall to the tool, about once in 10^9 samples).
         free_space_clearance_m: Distance to the estimated plane above which the tool is certainly
             in free space (tare allowed, contact impossible), m, > 0. A wall that is really more
             than this closer than the model is not recognised as the wall.
@@ -107,6 +113,7 @@ class ForceEstimationParams:
     filter_cutoff_Hz: PositiveNum | None = 15.0
     contact_on_N: PositiveNum = 0.3
     contact_off_N: NonNegativeNum = 0.15
+    contact_on_noise_sigmas: PositiveNum = 6.0
     free_space_clearance_m: PositiveNum = 0.02
     tare_time_constant_s: PositiveNum = 0.2
     tare_max_force_N: PositiveNum | None = 1.0
@@ -462,10 +469,14 @@ class ForceEstimator:
         # 3. Contact: hysteresis on the force, and never while certainly in free space.
         if plane is not None and certainly_free:
             in_contact = False
-        elif self._in_contact:
-            in_contact = normal >= p.contact_off_N
         else:
-            in_contact = normal > p.contact_on_N
+            a = self._alpha
+            sigma_f = math.sqrt(self._noise_var * (1.0 - a) / (1.0 + a))
+            on = max(p.contact_on_N, p.contact_on_noise_sigmas * sigma_f)
+            if self._in_contact:
+                in_contact = normal >= on * (p.contact_off_N / p.contact_on_N)
+            else:
+                in_contact = normal > on
         onset = in_contact and not self._in_contact
         self._in_contact = in_contact
 

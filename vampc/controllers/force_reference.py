@@ -13,8 +13,9 @@ returns to 0. :class:`ForceReference` places the reference by its penetration ``
     penetration at which the estimated wall gives ``F_d``, plus a correction ``e_a`` that
     integrates the force error with a stiffness-normalised gain,
     ``e_a_dot = (F_d - F) / (k_est T)`` (:func:`correction_step_m`), only in contact. Anti-windup:
-    ``e_a`` does not grow while the reference is still ramping or the tool is more than
-    ``correction_gate_N / k_est`` behind it, and ``|k_est e_a| <= correction_limit_N``.
+    ``e_a`` does not grow while the reference is still ramping or the tool still moves into the
+    wall faster than ``correction_gate_speed_m_s`` or lags it by more than ``correction_gate_N``
+    (in force at ``k_est``), and ``|k_est e_a| <= correction_limit_N``.
 ``F_d = 0`` (free mode)
     ``pen_target = min(pen_desired, -standoff)`` (:func:`free_mode_penetration_m`): a user who
     commands 0 N wants no contact force, so the reference keeps ``release_standoff_m`` out of
@@ -75,9 +76,11 @@ class ForceReferenceParams:
         correction_time_constant_s: Time constant of the correction's integral law, s (> 0):
             ``e_a_dot = e_f / (k_est T)``, so a constant force error decays with ``T`` whatever
             the stiffness (the estimate normalises the gain).
-        correction_gate_N: The correction does not grow while the tool is more than this far
-            behind the reference, in force at the estimated stiffness, N (> 0): ``k_est
-            (pen_ref - pen_tool) > gate`` means the tool is still on its way (anti-windup).
+        correction_gate_speed_m_s: The correction does not grow while the tool still moves
+            into the wall faster than this, m/s (> 0): it is still on its way to the reference,
+            so the force error is not yet the model's (anti-windup).
+        correction_gate_N: Nor while the tool is more than this far behind the reference, in
+            force at the estimated stiffness, N (> 0): ``k_est (pen_ref - pen_tool) > gate``.
         correction_limit_N: The correction never asks for more than this force beyond the
             feed-forward, either way, N (> 0): ``|k_est e_a| <= limit`` (anti-windup).
     """
@@ -89,7 +92,8 @@ class ForceReferenceParams:
     landing_band_m: NonNegativeNum = 0.005
     landing_time_constant_s: PositiveNum = 0.2
     correction_time_constant_s: PositiveNum = 0.3
-    correction_gate_N: PositiveNum = 0.5
+    correction_gate_speed_m_s: PositiveNum = 0.002
+    correction_gate_N: PositiveNum = 1.0
     correction_limit_N: PositiveNum = 5.0
 
 
@@ -205,6 +209,7 @@ class ForceReference:
         self._correction_m = 0.0
         self._reference_penetration_m: float | None = None
         self._ramping = False
+        self._tool_penetration_m: float | None = None
         self._offset_m = 0.0
         self._image_map_d: FloatArray | None = None
 
@@ -254,6 +259,12 @@ class ForceReference:
         to_desired = np.asarray(obs.desired_position_world, dtype=float) - position_world
         desired_penetration = float(contact.penetration_m) + float(direction @ to_desired)
         previous = self._reference_penetration_m
+        tool = float(contact.penetration_m)
+        last_tool = self._tool_penetration_m
+        self._tool_penetration_m = tool
+        arriving = (
+            last_tool is not None and (tool - last_tool) > p.correction_gate_speed_m_s * dt_s
+        ) or (previous is not None and stiffness * (previous - tool) > p.correction_gate_N)
         if force_command > 0.0:
             if contact.in_contact and obs.force_valid:
                 # The reference still ramping (rate-limited last step) means the tool is not
@@ -265,9 +276,7 @@ class ForceReference:
                     dt_s,
                     p.correction_time_constant_s,
                     p.correction_limit_N,
-                    hold_increase=self._ramping
-                    or stiffness * (self.reference_penetration_m - float(contact.penetration_m))
-                    > p.correction_gate_N,
+                    hold_increase=self._ramping or arriving,
                 )
             target = force_mode_penetration_m(
                 force_command,

@@ -543,6 +543,10 @@ class MetricsConfig:
         approach_phase: Name of the path phase in which convergence is measured.
         settle_window_s: Length of the end of each force segment over which
             ``settled_force_error_N`` averages F - F_d, s (> 0; the whole segment if shorter).
+        settle_window_lead_s: The window ends this long before the segment's end, s (>= 0): a
+            controller that keeps F <= F_d(t) + delta_f through a step down of F_d must unload
+            before it (the MPC's force rows see the step up to one prediction interval, 0.1 s,
+            ahead), which is the release, not the settled force.
         release_force_N: True force under which the tool counts as released after a segment
             whose command returns to 0 (``release_time_s``), N (> 0).
     """
@@ -550,6 +554,7 @@ class MetricsConfig:
     convergence_tolerance_px: PositiveNum = 5.0
     approach_phase: str = "approach"
     settle_window_s: PositiveNum = 1.0
+    settle_window_lead_s: NonNegativeNum = 0.2
     release_force_N: PositiveNum = 0.1
 
 

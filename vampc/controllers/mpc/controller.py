@@ -141,6 +141,7 @@ class MPCControllerParams(MPCProgrammeParams):
     force_estimation: ForceEstimationParams | None = ForceEstimationParams()
     force_reference: ForceReferenceParams | None = ForceReferenceParams()
     contact_feedforward_margin_N: NonNegativeNum = 0.5
+    feature_offset_time_constant_s: NonNegativeNum = 0.1
     sqp: SQPSettings = SQPSettings()
 
     @model_validator(mode="after")
@@ -222,6 +223,30 @@ def make_solver(
     from vampc.controllers.mpc.sqp import SQPSolver
 
     return SQPSolver(context, programme, params.sqp)
+
+
+def feature_offset_step_px(
+    offset_px: FloatArray | None, measured_px: FloatArray, dt_s: float, time_constant_s: float
+) -> FloatArray:
+    """One camera frame of the camera-model offset's low-pass, ``o += (1 - a)(m - o)``.
+
+    ``m = s_frame - s(q_frame)`` is the measured offset of the frame's pixels from the feature
+    model at the frame's joints (calibration error plus pixel noise), ``a = exp(-dt / T)``; the
+    first frame initialises the filter. Beyond the paper: the MPC starts from ``s(q0) + o``.
+
+    Args:
+        offset_px: The filtered offset so far, px, or None before the first frame.
+        measured_px: ``m``, px, shape (2k,).
+        dt_s: Time since the previous frame, s (inf for the first).
+        time_constant_s: ``T``, s (> 0).
+
+    Returns:
+        The new filtered offset, px (a new array).
+    """
+    if offset_px is None or not math.isfinite(dt_s):
+        return np.array(measured_px, dtype=float)
+    keep = math.exp(-max(dt_s, 0.0) / time_constant_s)
+    return measured_px + keep * (offset_px - measured_px)
 
 
 def _prior_stiffness_N_per_m(context: ControllerContext, params: MPCControllerParams) -> float:
@@ -370,6 +395,7 @@ class MPCController(Controller):
         self._next_solve_s = -math.inf
         self._frame_time_s = -math.inf
         self._q_frame: FloatArray | None = None
+        self._feature_offset_px: FloatArray | None = None
 
     def step(self, obs: Observation) -> ControlOutput:
         """One call at the plant rate: admittance, MPC when due, torque generator."""
@@ -377,7 +403,16 @@ class MPCController(Controller):
             # The joint positions of the frame's capture (they differ from q under latency).
             q_frame = obs.q if obs.camera_q is None else obs.camera_q
             self._q_frame = np.array(q_frame, dtype=float)
+            frame_dt_s = obs.camera_time_s - self._frame_time_s
             self._frame_time_s = obs.camera_time_s
+            if self.params.feature_offset_time_constant_s > 0.0:
+                self._feature_offset_px = feature_offset_step_px(
+                    self._feature_offset_px,
+                    np.asarray(obs.features_px, dtype=float)
+                    - self.context.features.features(self._q_frame),
+                    frame_dt_s,
+                    self.params.feature_offset_time_constant_s,
+                )
         estimate = None
         if self.force_estimator is not None:
             # Filter, tare, contact and the wall's estimate (docs/force_estimation.md).
@@ -449,7 +484,11 @@ class MPCController(Controller):
         t = obs.t_s
         q0 = np.asarray(obs.q, dtype=float)
         s0 = np.asarray(obs.features_px, dtype=float)
-        if self._q_frame is not None and self._frame_time_s < t - _DUE_EPS_S:
+        if self._feature_offset_px is not None:
+            # The model's features at q0 plus the filtered camera-model offset (pixel noise
+            # averaged out, calibration error kept).
+            s0 = ctx.features.features(q0) + self._feature_offset_px
+        elif self._q_frame is not None and self._frame_time_s < t - _DUE_EPS_S:
             # The frame is older than the joint state: move it to q0 with the feature model.
             s0 = s0 + ctx.features.features(q0) - ctx.features.features(self._q_frame)
         # s_r,i = s_d(t + i dt) + e_s and F*(t + tau) + delta_f at the grid points and the
