@@ -122,6 +122,22 @@ class MPCControllerParams(MPCProgrammeParams):
         admittance: Gains of the visual admittance
             (:class:`~vampc.controllers.admittance.AdmittanceParams`), or None (YAML ``null``)
             for none: s_r = s_d, no force feedback.
+        force_estimation: The force estimator
+            (:class:`~vampc.controllers.force_estimation.ForceEstimationParams`: filter, tare,
+            contact hysteresis, online wall estimate), or None for the paper's raw force
+            everywhere (and ``k_fm_N_per_m`` as the force model's stiffness).
+        force_reference: Placement of the reference in the estimated wall
+            (:class:`~vampc.controllers.force_reference.ForceReferenceParams`: feed-forward,
+            correction, release, soft landing; beyond the paper, docs/theory.md), or None for
+            the paper's generator with the ``admittance`` gains. Needs ``force_estimation``.
+        contact_feedforward_margin_N: The torque generator's contact feed-forward (the
+            estimated wall's force, :func:`contact_feedforward_N`) never exceeds the filtered
+            measured force by more than this, N (>= 0).
+        feature_offset_time_constant_s: The MPC starts from the feature model at the measured
+            joints plus the camera-model offset ``s_frame - s(q_frame)`` low-passed with this
+            time constant over the frames (:func:`feature_offset_step_px`), s (>= 0; 0: the last
+            frame moved to the current joints, as the paper): pixel noise is averaged out, a
+            calibration error kept.
         sqp: Settings of the ProxSuite SQP (:class:`~vampc.controllers.mpc.problem.SQPSettings`:
             ``mode`` ``rti`` or ``sqp``, ``max_iterations``, ``step_tolerance_rad_s2``, ...).
     """
@@ -141,7 +157,7 @@ class MPCControllerParams(MPCProgrammeParams):
     force_estimation: ForceEstimationParams | None = ForceEstimationParams()
     force_reference: ForceReferenceParams | None = ForceReferenceParams()
     contact_feedforward_margin_N: NonNegativeNum = 0.5
-    feature_offset_time_constant_s: NonNegativeNum = 0.1
+    feature_offset_time_constant_s: NonNegativeNum = 0.3
     sqp: SQPSettings = SQPSettings()
 
     @model_validator(mode="after")
