@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from paper_case import DIRECTION, Q_START, paper_context
@@ -78,6 +80,12 @@ def test_torque_rows_are_the_predicted_torques_with_hard_first_step(setup) -> No
     # Full acceleration on joint 1 needs more than 19 N m at step 0.
     rows = torque.linearise(lin_at(pred, np.tile([5.0, 5.0], 5)), stage)
     assert rows.violation()[0] > 0.0
+    # A torque offset o (the disturbance observer's -r): the rows bound T_i + o.
+    offset = np.array([1.5, -0.25])
+    shifted = replace(stage, torque_offset_Nm=offset)
+    rows = torque.linearise(lin, shifted)
+    np.testing.assert_allclose(rows.value, (lin.tau + offset).reshape(-1))
+    np.testing.assert_allclose(torque.linearise(lin, stage).value, lin.tau.reshape(-1))
     hard = TorqueLimits(np.full(2, 20.0), 0.0, 6, pred.n_u, soft_beyond_first=False)
     assert not hard.rows.soft.any()
     with pytest.raises(ConfigError, match="leaves no room") as info:

@@ -240,6 +240,30 @@ def test_ipopt_active_constraints(
         assert sol.force_pred[1:].max() == pytest.approx(upper, abs=1e-6)
 
 
+def test_a_torque_offset_moves_the_torque_rows_of_both_solvers(
+    two_link_context: ControllerContext, programme: MPCProgramme, ipopt_two_link: IpoptSolver
+):
+    """With the stage's torque_offset_Nm o the rows bound T_i + o (the applied torque)."""
+    bound = 20.0 - programme.torque_margin_Nm
+    plain = _stage(two_link_context, STATES["approach_braking"])
+    ipopt_two_link.reset()
+    active = ipopt_two_link.solve(plain).torque_pred[0]
+    joint = int(np.argmax(np.abs(active)))  # the joint at the bound
+    offset = np.zeros(2)
+    offset[joint] = 2.0 * np.sign(active[joint])  # 2 N m more on that joint: less room
+    stage = dataclasses.replace(plain, torque_offset_Nm=offset)
+    ipopt_two_link.reset()
+    sol = ipopt_two_link.solve(stage)
+    assert sol.converged, sol.status
+    applied = sol.torque_pred[0] + offset
+    assert np.abs(applied).max() == pytest.approx(bound, abs=1e-6)
+    assert abs(sol.torque_pred[0][joint]) == pytest.approx(bound - 2.0, abs=1e-6)
+    assert ipopt_two_link.evaluate(stage, sol.u).max_hard_violation <= 1e-8
+    assert ipopt_two_link.evaluate(plain, sol.u).max_hard_violation == 0.0
+    assert ipopt_two_link.evaluate(stage, ipopt_two_link.solve(plain).u).max_hard_violation > 1.0
+    _compare(_sqp(two_link_context, programme), ipopt_two_link, stage)
+
+
 def test_ipopt_warm_start(two_link_context: ControllerContext, ipopt_two_link: IpoptSolver):
     stage = _stage(two_link_context, STATES["approach_moving"])
     ipopt_two_link.reset()

@@ -400,6 +400,7 @@ def test_stage_and_plan_errors(two_link_ctx: ControllerContext) -> None:
     check_stage(replace(stage, force_upper_N=np.full(6, np.inf)), PROGRAMME)  # inf: no bound
     sub = force_substep_schedule(PROGRAMME).count
     check_stage(replace(stage, force_upper_substeps_N=np.full(sub, 0.5)), PROGRAMME)
+    check_stage(replace(stage, torque_offset_Nm=np.array([0.5, -1.0])), PROGRAMME, two_link_ctx)
     bad_stages = [
         ({"reference_features_px": np.zeros((5, 2))}, r"reference_features_px must have shape"),
         ({"reference_features_px": np.full((6, 2), np.nan)}, "reference_features_px must be fin"),
@@ -413,6 +414,8 @@ def test_stage_and_plan_errors(two_link_ctx: ControllerContext) -> None:
         ({"force_upper_substeps_N": [1.0]}, r"force_upper_substeps_N must have shape \(6,\)"),
         ({"force_upper_substeps_N": np.full(sub, np.nan)}, "force_upper_substeps_N must not be"),
         ({"t_s": np.nan}, "t_s must be finite"),
+        ({"torque_offset_Nm": np.zeros(3)}, r"torque_offset_Nm must have shape \(2,\)"),
+        ({"torque_offset_Nm": np.array([np.nan, 0.0])}, "torque_offset_Nm must be finite"),
     ]
     for change, match in bad_stages:
         with pytest.raises(ControllerError, match=match):

@@ -240,10 +240,11 @@ class AccelerationBox(MPCConstraint):
 
 
 class TorqueLimits(MPCConstraint):
-    """T: ``T_min + m_T <= M u_i + C dq_i + G + J^T f_i <= T_max - m_T``, i = 0 .. N_p - 1.
+    """T: ``T_min + m_T <= M u_i + C dq_i + G + J^T f_i + o <= T_max - m_T``, i = 0 .. N_p - 1.
 
     Eq. 24-25 in exact linear form for a non-diagonal M (docs/paper_notes.md). Step 0 is hard;
-    steps >= 1 are soft if ``soft_beyond_first``.
+    steps >= 1 are soft if ``soft_beyond_first``. ``o`` is the stage's ``torque_offset_Nm`` (the
+    disturbance observer's ``-r``; zero when None).
 
     Args:
         torque_limit_Nm: Symmetric limits T_max = -T_min per joint, N m, shape (n,).
@@ -278,6 +279,9 @@ class TorqueLimits(MPCConstraint):
         """Rows from the predicted torques and their exact derivative (Eq. 24)."""
         rows = self.rows
         rows.value[:] = lin.tau.reshape(-1)
+        offset = stage.torque_offset_Nm
+        if offset is not None:  # the applied torque is T + offset
+            rows.value[:] += np.tile(offset, lin.tau.shape[0])
         rows.jacobian[:] = lin.dtau_du.reshape(rows.n_rows, -1)
         return rows
 

@@ -255,6 +255,7 @@ class IpoptSolver:
 
         # Constraint rows.
         g: list[Any] = []
+        g_index: list[int] = []  # the element of its expression each row of g bounds (joint)
         lbg: list[float] = []
         ubg: list[float] = []
         slacks: list[Any] = []
@@ -266,6 +267,7 @@ class IpoptSolver:
             for j in range(expr.numel()):
                 if math.isfinite(lower[j]) or math.isfinite(upper[j]):
                     g.append(expr[j])
+                    g_index.append(j)
                     lbg.append(float(lower[j]))
                     ubg.append(float(upper[j]))
             rows[family].append(_Rows(start, len(g), n_slack, n_slack))
@@ -282,10 +284,12 @@ class IpoptSolver:
                 n_slack += 1
                 if has_upper:  # g - sigma <= ub
                     g.append(expr[j] - slack)
+                    g_index.append(j)
                     lbg.append(-math.inf)
                     ubg.append(float(upper[j]))
                 if has_lower:  # g + sigma >= lb
                     g.append(expr[j] + slack)
+                    g_index.append(j)
                     lbg.append(float(lower[j]))
                     ubg.append(math.inf)
             rows[family].append(_Rows(start, len(g), slack_start, n_slack))
@@ -325,6 +329,11 @@ class IpoptSolver:
         self._lbg = np.array(lbg, dtype=np.float64)
         self._ubg = np.array(ubg, dtype=np.float64)
         self._force_g_rows = np.array(force_g_rows, dtype=int)
+        # The torque rows of g and their joints: a stage's torque_offset_Nm shifts their bounds.
+        self._torque_g_rows = np.array(
+            [i for r in rows["torque"] for i in range(r.g_start, r.g_stop)], dtype=int
+        )
+        self._torque_g_joint = np.array(g_index, dtype=int)[self._torque_g_rows]
         self._rows = rows
         a_max = np.tile(self._accel_limit, n_c)  # A (Eq. 22b, 30): hard box on U
         self._lbx = np.concatenate([-a_max, np.zeros(n_slack)])
@@ -485,6 +494,8 @@ class IpoptSolver:
         }
         hard = [acceleration.ravel()]
         if prog.torque_limits:
+            if stage.torque_offset_Nm is not None:  # the applied torque is T + offset
+                torque = torque + np.asarray(stage.torque_offset_Nm, dtype=np.float64)
             tau = excess(torque, self._tau_lower, self._tau_upper)
             violations["torque"] = tau
             hard.append(tau[0])
@@ -546,7 +557,14 @@ class IpoptSolver:
         if self._force_g_rows.size:
             bounds = np.concatenate([force_upper, force_upper_sub])
             ubg[self._force_g_rows] = bounds if has_force else math.inf
-        return p, self._lbg, ubg
+        lbg = self._lbg
+        if stage.torque_offset_Nm is not None and self._torque_g_rows.size:
+            # lower <= T + offset <= upper  <=>  lower - offset <= T <= upper - offset
+            shift = np.asarray(stage.torque_offset_Nm, dtype=np.float64)[self._torque_g_joint]
+            lbg = lbg.copy()
+            lbg[self._torque_g_rows] -= shift
+            ubg[self._torque_g_rows] -= shift
+        return p, lbg, ubg
 
 
 def _check_same_inertias(robot: RobotModel, robot_cs: CasadiRobotModel) -> None:

@@ -341,6 +341,9 @@ class MPCStage:
         force_upper_substeps_N: F* + delta_f at the force sub-steps (``t +
             force_substep_schedule(programme).time_s``), N, shape (n_sub,); None: each sub-step
             takes the bound of the grid point that ends its interval (:func:`force_substep_upper`).
+        torque_offset_Nm: What the controller adds to the torque generator's command, N m, shape
+            (n,), held over the horizon (the disturbance observer's ``-r``): the applied torque
+            is ``T + offset``, so the torque rows (Eq. 24-25) bound ``T_i + offset``. None: zeros.
     """
 
     t_s: float
@@ -352,6 +355,7 @@ class MPCStage:
     reference_features_px: FloatArray
     force_upper_N: FloatArray
     force_upper_substeps_N: FloatArray | None = None
+    torque_offset_Nm: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -589,9 +593,10 @@ def check_stage(
         ("reference_features_px", stage.reference_features_px, (n_p, m), True),
         ("force_upper_N", stage.force_upper_N, (n_p,), False),
         ("force_upper_substeps_N", stage.force_upper_substeps_N, (n_sub,), False),
+        ("torque_offset_Nm", stage.torque_offset_Nm, (n,), True),
     )
     for name, value, shape, finite in arrays:
-        if value is None and name == "force_upper_substeps_N":
+        if value is None and name in ("force_upper_substeps_N", "torque_offset_Nm"):
             continue
         arr = np.asarray(value, dtype=np.float64)
         if arr.shape != shape:
