@@ -18,6 +18,7 @@ from vampc.controllers.base import (
     make_controller,
     parse_params,
 )
+from vampc.controllers.disturbance_observer import DisturbanceObserver, DisturbanceObserverParams
 from vampc.controllers.mpc.controller import (
     ClassicalMPC,
     MPCControllerParams,
@@ -96,12 +97,22 @@ def test_parameters_nest_and_build_the_programme(context: ControllerContext) -> 
     assert not classical.torque_limits and not classical.force_limit
     off = parse_params(MPCControllerParams, {"admittance": None}, where="controller.params")
     assert ProposedMPC(context, off).admittance is None
+    observer = parse_params(
+        MPCControllerParams, {"disturbance_observer": {"bandwidth_per_s": 50}}, where="c"
+    )
+    assert observer.disturbance_observer == DisturbanceObserverParams(bandwidth_per_s=50.0)
+    ctrl = ProposedMPC(context, observer)
+    assert ctrl.disturbance_observer is not None
+    assert ctrl.disturbance_observer.params is observer.disturbance_observer
+    off = parse_params(MPCControllerParams, {"disturbance_observer": None}, where="c")
+    assert ProposedMPC(context, off).disturbance_observer is None
 
 
 def test_each_parameter_has_one_default() -> None:
     """The nested defaults are those of the nested classes; the programme's are the controller's."""
     params = MPCControllerParams()
     assert params.admittance == AdmittanceParams() and params.sqp == SQPSettings()
+    assert params.disturbance_observer == DisturbanceObserverParams()
     assert params.admittance.stiffness_N_per_m == 0.0 and params.sqp.mode == "rti"
     programme = params.programme(torque_and_force=True)
     defaults = MPCProgrammeParams()
@@ -110,7 +121,7 @@ def test_each_parameter_has_one_default() -> None:
     assert MPCProgramme().torque_margin_Nm == params.torque_margin_Nm == 0.5
     # No field of a nested class is repeated at the top level, and none of the structure.
     top = {f.name for f in fields(MPCControllerParams)}
-    for nested in (AdmittanceParams, SQPSettings):
+    for nested in (AdmittanceParams, SQPSettings, DisturbanceObserverParams):
         assert not top & {f.name for f in fields(nested)}
     assert not top & {"torque_limits", "force_limit", "force_first_interval_times_s"}
 
@@ -119,7 +130,14 @@ def test_docs_list_every_parameter() -> None:
     """docs/mpc.md, "Parameters", names every key of the four classes."""
     docs = (Path(__file__).resolve().parents[1] / "docs" / "mpc.md").read_text(encoding="utf-8")
     section = docs.split("## Parameters", 1)[1].split("\n## ", 1)[0]
-    for cls in (MPCProgrammeParams, MPCControllerParams, AdmittanceParams, SQPSettings):
+    classes = (
+        MPCProgrammeParams,
+        MPCControllerParams,
+        AdmittanceParams,
+        SQPSettings,
+        DisturbanceObserverParams,
+    )
+    for cls in classes:
         assert f"`{cls.__name__}`" in section
         for f in fields(cls):
             assert f"`{f.name}`" in section, (cls.__name__, f.name)
@@ -143,6 +161,11 @@ def test_docs_list_every_parameter() -> None:
         ({"force_substeps": 0}, "force_substeps", "greater than or equal to 1"),
         ({"force_substeps": 2.0}, "force_substeps", "valid integer"),
         ({"soft_torque_beyond_first": "yes"}, "soft_torque_beyond_first", "valid boolean"),
+        (
+            {"disturbance_observer": {"bandwidth_per_s": 0.0}},
+            "disturbance_observer.bandwidth_per_s",
+            "finite number > 0",
+        ),
     ],
 )
 def test_params_are_validated(values, key, match) -> None:
@@ -287,7 +310,10 @@ def test_unknown_param_is_refused(context: ControllerContext) -> None:
 def test_step_solves_at_the_mpc_rate_and_runs_the_torque_generator(
     context: ControllerContext,
 ) -> None:
-    ctrl = ProposedMPC(context, MPCControllerParams(sqp=SQPSettings(mode="sqp", deadline_ms=None)))
+    params = MPCControllerParams(
+        sqp=SQPSettings(mode="sqp", deadline_ms=None), disturbance_observer=None
+    )
+    ctrl = ProposedMPC(context, params)
     gen = TorqueGenerator(context.robot, context.torque_limit_Nm)
     out0 = ctrl.step(observe(context, 0.0, Q_START, np.zeros(2)))
     assert out0.solve_ms is not None and out0.info["mpc_solved"]
@@ -310,6 +336,49 @@ def test_step_solves_at_the_mpc_rate_and_runs_the_torque_generator(
     assert abs(out2.torque_Nm[0]) <= 20.0 + 1e-6
     ctrl.reset()
     assert ctrl.solution is None
+
+
+def test_the_observer_estimate_is_subtracted_and_bounds_the_torque_rows(
+    context: ControllerContext,
+) -> None:
+    """tau = tau_cmd - r, with r of an observer fed the clipped torques; the MPC's torque rows
+    get the offset -r (the applied torque)."""
+    stages = []
+    ctrl = ProposedMPC(
+        context,
+        MPCControllerParams(disturbance_observer={"bandwidth_per_s": 30.0}),
+        on_step=lambda step: stages.append(step.stage),
+    )
+    gen = TorqueGenerator(context.robot, context.torque_limit_Nm)
+    twin = DisturbanceObserver(
+        context.robot, DisturbanceObserverParams(30.0), torque_limit_Nm=context.torque_limit_Nm
+    )
+    # A state that the plan does not explain (as a heavier arm would give), 1 ms apart.
+    rng = np.random.default_rng(3)
+    q, dq = Q_START.copy(), np.zeros(2)
+    force = np.array([2.0, 0.0, 0.0])
+    r_before = np.zeros(2)
+    for k in range(25):
+        t = k * 1e-3
+        out = ctrl.step(observe(context, t, q, dq, force=force, new_frame=k % 20 == 0))
+        assert ctrl.solution is not None
+        command = gen.torque(q, dq, ctrl.solution.u[0], force).torque_Nm
+        expected = twin.compensated_torque(t, q, dq, force, command)
+        np.testing.assert_allclose(out.torque_Nm, expected.torque_Nm, rtol=1e-12, atol=1e-12)
+        assert out.info["torque_saturates"] == expected.saturates
+        if k == 20:  # the second solve: the offset is the estimate of the call before
+            np.testing.assert_allclose(stages[-1].torque_offset_Nm, -r_before, rtol=1e-12)
+        r_before = twin.estimate_Nm
+        dq = dq + 1e-3 * rng.normal(0.0, 2.0, 2)
+        q = q + 1e-3 * dq
+    assert len(stages) == 2 and np.abs(r_before).max() > 0.1
+    np.testing.assert_array_equal(stages[0].torque_offset_Nm, 0.0)  # nothing estimated yet
+    ctrl.reset()
+    out = ctrl.step(observe(context, 0.0, q, dq, force=force))
+    assert ctrl.solution is not None
+    np.testing.assert_allclose(
+        out.torque_Nm, gen.torque(q, dq, ctrl.solution.u[0], force).torque_Nm, rtol=1e-12
+    )
 
 
 def test_force_bounds_at_the_substeps_follow_the_command(context: ControllerContext) -> None:

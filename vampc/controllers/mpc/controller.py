@@ -13,7 +13,12 @@ Per call, at the plant rate (1 kHz, Section 5.2):
    shifted by the elapsed time (:func:`~vampc.controllers.mpc.sqp.shift_plan`);
 3. the torque generator (:mod:`vampc.controllers.torque_generator`) turns the planned
    acceleration of the current step, ``u_0`` of the last plan, into
-   ``tau = M u_0 + C dq + G + J^T F_meas`` with the measured state and force.
+   ``tau_cmd = M u_0 + C dq + G + J^T F_meas`` with the measured state and force;
+4. unless ``disturbance_observer`` is None, the generalized-momentum observer
+   (:mod:`vampc.controllers.disturbance_observer`) estimates the torque ``r`` the robot model
+   gets wrong and ``tau = tau_cmd - r`` is returned; the MPC's torque rows bound ``T - r``
+   (the stage's ``torque_offset_Nm``), the torque actually applied (docs/mpc.md,
+   "Disturbance observer").
 
 Camera faults (docs/reliability.md "Faults"): the MPC's measured features are those of the last
 frame that *arrived*, moved to the current joint state by the feature model,
@@ -52,6 +57,7 @@ from vampc.controllers.base import (
     Observation,
     register_controller,
 )
+from vampc.controllers.disturbance_observer import DisturbanceObserver, DisturbanceObserverParams
 from vampc.controllers.mpc.problem import (
     MPCProgramme,
     MPCProgrammeParams,
@@ -119,6 +125,10 @@ class MPCControllerParams(MPCProgrammeParams):
             for none: s_r = s_d, no force feedback.
         sqp: Settings of the ProxSuite SQP (:class:`~vampc.controllers.mpc.problem.SQPSettings`:
             ``mode`` ``rti`` or ``sqp``, ``max_iterations``, ``step_tolerance_rad_s2``, ...).
+        disturbance_observer: The generalized-momentum observer of the robot model's torque
+            error, subtracted from the torque generator's command
+            (:class:`~vampc.controllers.disturbance_observer.DisturbanceObserverParams`:
+            ``bandwidth_per_s``), or None (YAML ``null``) for none.
     """
 
     #: Keys of the former flat layout -> their place now (refused with that message).
@@ -134,6 +144,7 @@ class MPCControllerParams(MPCProgrammeParams):
     warm_start_shift: Bool = True
     admittance: AdmittanceParams | None = AdmittanceParams()
     sqp: SQPSettings = SQPSettings()
+    disturbance_observer: DisturbanceObserverParams | None = DisturbanceObserverParams()
 
     @field_validator("admittance", mode="before")
     @classmethod
@@ -227,6 +238,8 @@ class MPCController(Controller):
         solver: The MPC solver (built once).
         torque_generator: The torque generator.
         admittance: The visual admittance, or None when ``params.admittance`` is None.
+        disturbance_observer: The disturbance observer, or None when
+            ``params.disturbance_observer`` is None.
         solution: The last MPC solution, or None before the first call.
         on_step: The MPC-step hook, or None.
     """
@@ -256,6 +269,13 @@ class MPCController(Controller):
         self.admittance = (
             VisualAdmittance(context, p.admittance) if p.admittance is not None else None
         )
+        self.disturbance_observer = (
+            DisturbanceObserver(
+                context.robot, p.disturbance_observer, torque_limit_Nm=context.torque_limit_Nm
+            )
+            if p.disturbance_observer is not None
+            else None
+        )
         self.on_step = on_step
         self.mpc_period_s = 1.0 / p.rate_Hz
         self._plant_dt_s = 1.0 / context.plant_rate_Hz
@@ -267,10 +287,12 @@ class MPCController(Controller):
         self.reset()
 
     def reset(self) -> None:
-        """Forget the plan, the warm starts and the admittance state."""
+        """Forget the plan, the warm starts, the admittance and the observer state."""
         self.solver.reset()
         if self.admittance is not None:
             self.admittance.reset()
+        if self.disturbance_observer is not None:
+            self.disturbance_observer.reset()
         self.solution: MPCSolution | None = None
         # (u_0, the info's entries of the solution) of the last solve; set by _solve before
         # the first use.
@@ -303,6 +325,11 @@ class MPCController(Controller):
         # calls until the next solve).
         u0, solution_info = self._solution_info
         command = self.torque_generator.torque(obs.q, obs.dq, u0, obs.force_world_N)
+        if self.disturbance_observer is not None:
+            # tau = tau_cmd - r: the observer's estimate of the model's torque error.
+            command = self.disturbance_observer.compensated_torque(
+                obs.t_s, obs.q, obs.dq, obs.force_world_N, command.torque_Nm
+            )
         info: dict[str, Any] = {
             "mpc_solved": solved,
             **solution_info,
@@ -365,6 +392,12 @@ class MPCController(Controller):
             reference_features_px=reference,
             force_upper_N=force_upper,
             force_upper_substeps_N=force_upper_sub,
+            # The torque applied is the command minus the observer's estimate r (step()).
+            torque_offset_Nm=(
+                None
+                if self.disturbance_observer is None
+                else -self.disturbance_observer.estimate_Nm
+            ),
         )
         guess = None
         if self.solution is not None:
