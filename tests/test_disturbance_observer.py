@@ -12,12 +12,17 @@ import math
 
 import numpy as np
 import pytest
+from conftest import PAPER_SCENARIO, scenario_dict
+from scenario_overrides import apply_overrides
 
+from vampc.analysis.metrics import compute_metrics
 from vampc.controllers.disturbance_observer import DisturbanceObserver, DisturbanceObserverParams
 from vampc.errors import ConfigError, ControllerError
 from vampc.model.contact import ContactPlane, Environment
 from vampc.model.mismatch import scaled_link_inertias
 from vampc.model.robot import RobotModel
+from vampc.scenario.load import scenario_from_mapping
+from vampc.sim.loop import simulate
 from vampc.sim.plant import PinocchioPlant
 
 DT_S = 1e-3  # the plant rate of the paper (1 kHz)
@@ -120,34 +125,26 @@ def test_moving_arm_is_the_low_pass_of_the_true_disturbance(two_link: RobotModel
             sizes.append(np.abs(d))
     size = np.max(sizes)
     assert size > 1.0  # the disturbance is not negligible
-    assert np.max(errors) <= 1e-3 * size  # the observer is the low pass, to 0.1 %
+    assert np.max(errors) <= 1e-9 * size  # the observer is the low pass (to rounding)
     # A first-order filter lags a signal by at most max|d'| / K_O (plus the 0.1 %).
-    assert np.max(lag_errors) <= np.max(rates) / k_o + 1e-3 * size
+    assert np.max(lag_errors) <= np.max(rates) / k_o
 
 
-def test_with_the_true_model_the_estimate_is_first_order_small(two_link: RobotModel) -> None:
-    """The observer on the plant's own model sees only its O(dt) quadrature error."""
-
-    def largest_estimate(dt_s: float) -> float:
-        plant = PinocchioPlant(two_link, Environment())
-        state = plant.reset(Q_REST, np.zeros(2))
-        obs = observer(two_link, 50.0)
-        obs.update(state.q, state.dq, np.zeros(2), np.zeros(2), dt_s)
-        largest, speed = 0.0, 0.0
-        for k in range(round(1.0 / dt_s)):
-            t = k * dt_s
-            wave = np.array([math.sin(7.0 * t), math.cos(5.0 * t)])
-            tau = two_link.gravity_torque(state.q) + 2.0 * wave - state.dq
-            state = plant.step(tau, dt_s)
-            r = obs.update(state.q, state.dq, tau, np.zeros(2), dt_s)
-            largest = max(largest, float(np.abs(r).max()))
-            speed = max(speed, float(np.abs(state.dq).max()))
-        assert speed > 1.0  # rad/s, as fast as the paper case
-        return largest
-
-    at_1ms, at_half = largest_estimate(1e-3), largest_estimate(5e-4)
-    assert at_1ms < 0.01  # N m, against G ~ 15 N m
-    assert 1.8 < at_1ms / at_half < 2.2  # first order in dt
+def test_with_the_true_model_the_estimate_stays_zero(two_link: RobotModel) -> None:
+    """On a semi-implicit Euler plant of the observer's own model, r is rounding only."""
+    plant = PinocchioPlant(two_link, Environment())
+    state = plant.reset(Q_REST, np.zeros(2))
+    obs = observer(two_link, 50.0)
+    obs.update(state.q, state.dq, np.zeros(2), np.zeros(2), DT_S)
+    largest, speed = 0.0, 0.0
+    for k in range(1000):
+        tau = 12.0 * np.array([math.sin(7.0 * k * DT_S), math.cos(5.0 * k * DT_S)])
+        state = plant.step(tau, DT_S)
+        r = obs.update(state.q, state.dq, tau, np.zeros(2), DT_S)
+        largest = max(largest, float(np.abs(r).max()))
+        speed = max(speed, float(np.abs(state.dq).max()))
+    assert speed > 10.0  # rad/s: the arm falls and spins
+    assert largest < 1e-9  # N m, against torques of 12 N m and G ~ 15 N m
 
 
 def test_the_contact_torque_passed_in_is_not_estimated(two_link: RobotModel) -> None:
@@ -169,7 +166,7 @@ def test_the_contact_torque_passed_in_is_not_estimated(two_link: RobotModel) -> 
     force = state.contact_force_world_N
     assert force[0] == pytest.approx(10.0, rel=1e-3)  # at rest against the wall
     contact = -two_link.ee_jacobian(state.q)[:3].T @ force
-    assert np.abs(r_with).max() < 1e-6
+    assert np.abs(r_with).max() < 1e-9
     np.testing.assert_allclose(r_without, contact, rtol=1e-4)
     np.testing.assert_array_equal(with_force.external_torque_Nm(Q_WALL, np.zeros(3)), zero)
 
@@ -223,7 +220,7 @@ def test_compensation_knows_the_clipped_torque(two_link: RobotModel) -> None:
         r_unaware = unaware.update(state.q, state.dq, tau, np.zeros(2), DT_S)
     assert np.all(np.abs(tau) > limit)  # saturated to the end
     # The arm's own model: nothing to estimate, whatever the saturation.
-    assert np.abs(obs.estimate_Nm).max() < 0.01
+    assert np.abs(obs.estimate_Nm).max() < 1e-9
     # Integrating the command instead would "see" the clipped part as a disturbance.
     np.testing.assert_allclose(r_unaware, applied - tau, rtol=0.01)
 
@@ -266,3 +263,47 @@ def test_bad_inputs_name_the_argument(two_link: RobotModel) -> None:
         obs.compensated_torque(0.0, zero, zero, np.zeros(2), zero)
     with pytest.raises(ControllerError, match=r"torque_limit_Nm must have shape \(2,\) and be > 0"):
         observer(two_link, torque_limit_Nm=np.array([1.0, 0.0]))
+
+
+def _paper_run(scale: float, observer_on: bool, overrides: dict) -> tuple[float, float, object]:
+    """Mean true force over 3.0-3.8 s (N), final image error (px) and convergence time."""
+    data = scenario_dict("two_link_paper")
+    apply_overrides(data, overrides)
+    data["controller_model"] = {"robot": {"link_mass_scale": scale}}
+    if not observer_on:
+        data["controller"]["params"]["proposed"]["disturbance_observer"] = None
+    scenario = scenario_from_mapping(data, PAPER_SCENARIO)
+    log = simulate(scenario, "proposed")
+    metrics = compute_metrics(log, scenario)
+    window = (log.t_s >= 3.0) & (log.t_s <= 3.8)
+    error = np.linalg.norm(log.true_features_px[-1] - log.desired_features_px[-1])
+    return float(log.normal_force_N[window].mean()), float(error), metrics["convergence_time_s"]
+
+
+@pytest.mark.parametrize(
+    ("scale", "overrides"),
+    [
+        (1.1, {}),
+        # Made up: a 0.3x wall at 15 N, a 250 Hz force sensor, another start.
+        (
+            0.9,
+            {
+                "environment.planes.0.stiffness_N_per_m": 3000.0,
+                "force_command.segments.0.force_N": 15.0,
+                "force_sensor.rate_Hz": 250.0,
+                "initial_state.q_rad": [1.0, -0.9],
+            },
+        ),
+    ],
+)
+def test_a_wrong_mass_model_behaves_like_the_true_one_with_the_observer(
+    scale: float, overrides: dict
+) -> None:
+    """The closed loop on a 10 % wrong model: with the observer, the true model's run with it
+    (force to 0.05 N, final image error to 0.1 px); without, a steady error."""
+    force_true, error_true, converged_true = _paper_run(1.0, True, overrides)
+    force_on, error_on, converged_on = _paper_run(scale, True, overrides)
+    force_off, error_off, _ = _paper_run(scale, False, overrides)
+    assert converged_true is not None and converged_on is not None
+    assert abs(force_on - force_true) < 0.05 and abs(error_on - error_true) < 0.1
+    assert abs(force_off - force_true) > 0.5 or error_off > 5.0

@@ -24,18 +24,23 @@ which needs no joint acceleration and, since ``dp/dt = tau + tau_ext + C^T dq - 
 (``dM/dt = C + C^T``), gives ``dr/dt = K_O (tau_dist - r)``: a first-order low pass of the true
 disturbance with bandwidth ``K_O`` (a constant disturbance at rest: ``r = d (1 - exp(-K_O t))``).
 
-Discretisation, one :meth:`DisturbanceObserver.update` per plant period ``dt`` (1 kHz): the torques
-are held over the interval ``[t - dt, t]`` (as the plant holds them), ``C^T dq - G`` is taken at
-the interval's start (as the semi-implicit Euler plant takes its forces) and the low pass is
-discretised exactly (zero-order hold of the interval's mean disturbance)::
+Discretisation, one :meth:`DisturbanceObserver.update` per plant period ``dt`` (1 kHz), from the
+state ``k - 1`` to ``k``: the torques are held over the interval (as the plant holds them) and
+the momentum balance is taken at the interval's start, as the semi-implicit Euler plant takes its
+forces. The momentum change splits exactly into ``p_k - p_{k-1} = M_{k-1} (dq_k - dq_{k-1}) +
+(M_k - M_{k-1}) dq_k``, whose second term is the interval's ``int dM/dt dq = int (C + C^T) dq``;
+with it for ``dt`` times ``dM/dt dq`` in the integrand's ``C^T dq - G = dM/dt dq - (C dq + G)``,
+the interval's mean disturbance is the model's Eq. 1 residual at the interval's start, one RNEA::
 
-    y_k = (p_k - p_{k-1}) / dt - (tau_{k-1} + tau_ext,{k-1} + C_{k-1}^T dq_{k-1} - G_{k-1})
+    y_k = M_{k-1} (dq_k - dq_{k-1}) / dt + C_{k-1} dq_{k-1} + G_{k-1} - tau_{k-1} - tau_ext,{k-1}
     r_k = r_{k-1} + (1 - exp(-K_O dt)) (y_k - r_{k-1})
 
-For ``K_O dt << 1`` this is the forward-Euler step of the integral above; a constant disturbance
-at rest gives ``r_k = d (1 - exp(-K_O k dt))`` exactly, and the observer is stable for every
-``K_O dt``. Cost: three Pinocchio calls per update (the generalized gravity, the RNEA for
-``p = M dq`` and the Coriolis matrix), plus the frame Jacobian for the contact torque in contact
+and the low pass is discretised exactly (zero-order hold of ``y``). For ``K_O dt << 1`` this is
+the forward-Euler step of the integral above; a constant disturbance at rest gives ``r_k = d (1 -
+exp(-K_O k dt))`` exactly, the observer is stable for every ``K_O dt``, and on a semi-implicit
+Euler plant of the model itself ``y_k = 0`` to rounding (no discretisation error: with the true
+model the closed loop is that of the paper's torque generator). Cost: one Pinocchio call per
+update (the RNEA), plus the frame Jacobian for the contact torque in contact
 (:meth:`DisturbanceObserver.compensated_torque`).
 """
 
@@ -128,7 +133,6 @@ class DisturbanceObserver:
         self._limit_Nm = limit
         self._neg_limit_Nm = -limit
         self._limits = limit.tolist()  # Python floats for the 1 kHz saturation report
-        self._zeros = np.zeros(self.n)
         self._gain_per_s = float(self.params.bandwidth_per_s)
         self._alpha_dt: tuple[float, float] = (math.nan, 0.0)  # (dt, 1 - exp(-K_O dt))
         self.reset()
@@ -136,8 +140,8 @@ class DisturbanceObserver:
     def reset(self) -> None:
         """Forget the state: the next :meth:`update` starts the observer (and returns zeros)."""
         self._r = np.zeros(self.n)
-        self._p_prev: FloatArray | None = None  # p_{k-1} = M(q_{k-1}) dq_{k-1}
-        self._beta_prev = np.zeros(self.n)  # C_{k-1}^T dq_{k-1} - G_{k-1}
+        self._q_prev: FloatArray | None = None  # the state of the last update
+        self._dq_prev = np.zeros(self.n)
         # compensated_torque's memory: the torques over the interval that ends at its next call.
         self._applied_Nm = np.zeros(self.n)
         self._external_Nm = np.zeros(self.n)
@@ -214,19 +218,18 @@ class DisturbanceObserver:
         dt = float(dt_s)
         if not (math.isfinite(dt) and dt > 0.0):
             raise ControllerError(f"dt_s must be a finite number > 0, got {dt_s}")
-        model, data = self.robot.model, self.robot.data
-        gravity = pin.computeGeneralizedGravity(model, data, q)  # G(q), a new array
-        # p = M(q) dq: the RNEA at zero velocity with dq as the acceleration is M dq + G.
-        p = pin.rnea(model, data, q, self._zeros, dq) - gravity
-        coriolis = pin.computeCoriolisMatrix(model, data, q, dq)  # dM/dt = C + C^T
-        beta = coriolis.T @ dq - gravity
-        p_prev = self._p_prev
-        if p_prev is not None:
-            # y: the interval's mean disturbance; exact low pass of bandwidth K_O (zero-order hold).
-            y = (p - p_prev) / dt - (tau + ext + self._beta_prev)
-            self._r += self._alpha(dt) * (y - self._r)
-        self._p_prev = p
-        self._beta_prev = beta
+        q_prev, dq_prev = self._q_prev, self._dq_prev
+        if q_prev is not None:
+            # y = M_{k-1} (dq_k - dq_{k-1}) / dt + C_{k-1} dq_{k-1} + G_{k-1} - tau - tau_ext: the
+            # interval's mean disturbance (module docstring), one RNEA (a new array).
+            y = pin.rnea(self.robot.model, self.robot.data, q_prev, dq_prev, (dq - dq_prev) / dt)
+            y -= tau
+            y -= ext
+            y -= self._r
+            y *= self._alpha(dt)  # exact low pass of bandwidth K_O (zero-order hold of y)
+            self._r += y
+        self._q_prev = q.copy()  # copies: the caller may modify its arrays
+        self._dq_prev = dq.copy()
         return self._r
 
     def external_torque_Nm(self, q: FloatArray, force_world_N: FloatArray) -> FloatArray:
