@@ -294,9 +294,7 @@ def test_settle_window_ends_its_lead_before_the_segment_end() -> None:
     def unloading(t: np.ndarray) -> np.ndarray:  # 10.1 N, then 0 N from 3.85 s (before 4 s)
         return np.select([t < 2.0, t < 3.85], [0.0, 10.1], 0.0)
 
-    lead = compute_metrics(
-        trace_log(unloading), scenario_stub(SEGMENT, settle_window_lead_s=0.2)
-    )
+    lead = compute_metrics(trace_log(unloading), scenario_stub(SEGMENT, settle_window_lead_s=0.2))
     assert lead["settled_force_error_N"] == pytest.approx(0.1)
     none = compute_metrics(trace_log(unloading), scenario_stub(SEGMENT))
     assert none["settled_force_error_N"] == pytest.approx(0.85 * 0.1 - 0.15 * 10.0)

@@ -403,6 +403,7 @@ def test_stage_and_plan_errors(two_link_ctx: ControllerContext) -> None:
     # The controller's contact estimate: any finite phi0 (< 0: a distance), a stiffness > 0.
     estimate = {"initial_penetration_m": -0.01, "contact_stiffness_N_per_m": np.float64(3e4)}
     check_stage(replace(stage, **estimate), PROGRAMME, two_link_ctx)
+    check_stage(replace(stage, torque_offset_Nm=np.array([0.5, -1.0])), PROGRAMME, two_link_ctx)
     bad_stages = [
         ({"reference_features_px": np.zeros((5, 2))}, r"reference_features_px must have shape"),
         ({"reference_features_px": np.full((6, 2), np.nan)}, "reference_features_px must be fin"),
@@ -426,6 +427,8 @@ def test_stage_and_plan_errors(two_link_ctx: ControllerContext) -> None:
         ({"contact_stiffness_N_per_m": -1e4}, "contact_stiffness_N_per_m must be a finite number"),
         ({"contact_stiffness_N_per_m": np.inf}, "contact_stiffness_N_per_m must be a finite numb"),
         ({"contact_stiffness_N_per_m": True}, "contact_stiffness_N_per_m must be a finite number"),
+        ({"torque_offset_Nm": np.zeros(3)}, r"torque_offset_Nm must have shape \(2,\)"),
+        ({"torque_offset_Nm": np.array([np.nan, 0.0])}, "torque_offset_Nm must be finite"),
     ]
     for change, match in bad_stages:
         with pytest.raises(ControllerError, match=match):

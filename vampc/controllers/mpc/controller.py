@@ -13,7 +13,12 @@ Per call, at the plant rate (1 kHz, Section 5.2):
    shifted by the elapsed time (:func:`~vampc.controllers.mpc.sqp.shift_plan`);
 3. the torque generator (:mod:`vampc.controllers.torque_generator`) turns the planned
    acceleration of the current step, ``u_0`` of the last plan, into
-   ``tau = M u_0 + C dq + G + J^T F_meas`` with the measured state and force.
+   ``tau_cmd = M u_0 + C dq + G + J^T F_meas`` with the measured state and force;
+4. unless ``disturbance_observer`` is None, the generalized-momentum observer
+   (:mod:`vampc.controllers.disturbance_observer`) estimates the torque ``r`` the robot model
+   gets wrong and ``tau = tau_cmd - r`` is returned; the MPC's torque rows bound ``T - r``
+   (the stage's ``torque_offset_Nm``), the torque actually applied (docs/mpc.md,
+   "Disturbance observer").
 
 Camera faults (docs/reliability.md "Faults"): the MPC's measured features are those of the last
 frame that *arrived*, moved to the current joint state by the feature model,
@@ -52,6 +57,7 @@ from vampc.controllers.base import (
     Observation,
     register_controller,
 )
+from vampc.controllers.disturbance_observer import DisturbanceObserver, DisturbanceObserverParams
 from vampc.controllers.force_estimation import ForceEstimate, ForceEstimationParams, ForceEstimator
 from vampc.controllers.force_reference import ForceReference, ForceReferenceParams
 from vampc.controllers.mpc.problem import (
@@ -133,6 +139,10 @@ class MPCControllerParams(MPCProgrammeParams):
         contact_feedforward_margin_N: The torque generator's contact feed-forward (the
             estimated wall's force, :func:`contact_feedforward_N`) never exceeds the filtered
             measured force by more than this, N (>= 0).
+        force_margin_N: m_F: the force rows (Eq. 28) bound ``F*(t) + delta_f - m_F``, N (>= 0,
+            below ``force_tolerance_N``). Not in the paper: like ``torque_margin_Nm``, a margin for
+            what happens between MPC updates (the 1 kHz loop, the disturbance observer), so that
+            the true force stays under ``F* + delta_f``.
         feature_offset_time_constant_s: The MPC starts from the feature model at the measured
             joints plus the camera-model offset ``s_frame - s(q_frame)`` low-passed with this
             time constant over the frames (:func:`feature_offset_step_px`), s (>= 0; 0: the last
@@ -140,6 +150,10 @@ class MPCControllerParams(MPCProgrammeParams):
             calibration error kept.
         sqp: Settings of the ProxSuite SQP (:class:`~vampc.controllers.mpc.problem.SQPSettings`:
             ``mode`` ``rti`` or ``sqp``, ``max_iterations``, ``step_tolerance_rad_s2``, ...).
+        disturbance_observer: The generalized-momentum observer of the robot model's torque
+            error, subtracted from the torque generator's command
+            (:class:`~vampc.controllers.disturbance_observer.DisturbanceObserverParams`:
+            ``bandwidth_per_s``), or None (YAML ``null``) for none.
     """
 
     #: Keys of the former flat layout -> their place now (refused with that message).
@@ -158,10 +172,19 @@ class MPCControllerParams(MPCProgrammeParams):
     force_reference: ForceReferenceParams | None = ForceReferenceParams()
     contact_feedforward_margin_N: NonNegativeNum = 0.5
     feature_offset_time_constant_s: NonNegativeNum = 0.3
+    force_margin_N: NonNegativeNum = 0.15
     sqp: SQPSettings = SQPSettings()
+    disturbance_observer: DisturbanceObserverParams | None = DisturbanceObserverParams()
 
     @model_validator(mode="after")
     def _force_path_consistent(self) -> MPCControllerParams:
+        if self.force_margin_N >= self.force_tolerance_N and self.force_margin_N > 0.0:
+            raise ConfigError(
+                f"must be below force_tolerance_N ({self.force_tolerance_N:g} N): the force rows "
+                "bound F* + force_tolerance_N - force_margin_N",
+                key="force_margin_N",
+                value=self.force_margin_N,
+            )
         if self.force_reference is not None and self.force_estimation is None:
             raise ConfigError(
                 "the force reference places the reference in the estimated wall: it needs "
@@ -336,6 +359,8 @@ class MPCController(Controller):
         solver: The MPC solver (built once).
         torque_generator: The torque generator.
         admittance: The visual admittance, or None when ``params.admittance`` is None.
+        disturbance_observer: The disturbance observer, or None when
+            ``params.disturbance_observer`` is None.
         solution: The last MPC solution, or None before the first call.
         on_step: The MPC-step hook, or None.
     """
@@ -383,6 +408,13 @@ class MPCController(Controller):
             )
         )
         self._estimate: ForceEstimate | None = None
+        self.disturbance_observer = (
+            DisturbanceObserver(
+                context.robot, p.disturbance_observer, torque_limit_Nm=context.torque_limit_Nm
+            )
+            if p.disturbance_observer is not None
+            else None
+        )
         self.on_step = on_step
         self.mpc_period_s = 1.0 / p.rate_Hz
         self._plant_dt_s = 1.0 / context.plant_rate_Hz
@@ -391,10 +423,11 @@ class MPCController(Controller):
         # The force bounds' offsets from the call: the grid points, then the sub-steps.
         self._force_offsets_s = np.concatenate([self._dt_steps, self._substep_times_s])
         self._zero_offset = np.zeros(context.features.dim)
+        self._zero_force = np.zeros(3)
         self.reset()
 
     def reset(self) -> None:
-        """Forget the plan, the warm starts and the admittance state."""
+        """Forget the plan, the warm starts, the admittance and the observer state."""
         self.solver.reset()
         if self.admittance is not None:
             self.admittance.reset()
@@ -403,6 +436,8 @@ class MPCController(Controller):
         if self.force_estimator is not None:
             self.force_estimator.reset()
         self._estimate = None
+        if self.disturbance_observer is not None:
+            self.disturbance_observer.reset()
         self.solution: MPCSolution | None = None
         # (u_0, the info's entries of the solution) of the last solve; set by _solve before
         # the first use.
@@ -464,6 +499,16 @@ class MPCController(Controller):
             )
         )
         command = self.torque_generator.torque(obs.q, obs.dq, u0, force)
+        if self.disturbance_observer is not None:
+            # tau = tau_cmd - r: the observer's estimate of the model's torque error (its model
+            # of the contact is the force the torque generator compensates).
+            command = self.disturbance_observer.compensated_torque(
+                obs.t_s,
+                obs.q,
+                obs.dq,
+                self._zero_force if force is None else force,
+                command.torque_Nm,
+            )
         info: dict[str, Any] = {
             "mpc_solved": solved,
             **solution_info,
@@ -519,7 +564,7 @@ class MPCController(Controller):
             reference = np.array([ctx.desired_features_at(ti) for ti in times[:n_p]])
         reference += offset
         bounds = np.fromiter(map(ctx.force_command.magnitude_N, times), float, len(times))
-        bounds += p.force_tolerance_N
+        bounds += p.force_tolerance_N - p.force_margin_N
         force_upper, force_upper_sub = bounds[:n_p], bounds[n_p:]
         stage = MPCStage(
             t_s=t,
@@ -544,6 +589,12 @@ class MPCController(Controller):
                 float(estimate.stiffness_N_per_m)
                 if estimate is not None and estimate.has_contact_model
                 else None
+            ),
+            # The torque applied is the command minus the observer's estimate r (step()).
+            torque_offset_Nm=(
+                None
+                if self.disturbance_observer is None
+                else -self.disturbance_observer.estimate_Nm
             ),
         )
         guess = None

@@ -351,6 +351,9 @@ class MPCStage:
             this call, N/m (finite, > 0), e.g. an online estimate of the wall's stiffness; it
             also converts a measured force into phi0 when ``initial_penetration_m`` is None.
             None: the programme's ``k_fm_N_per_m``.
+        torque_offset_Nm: What the controller adds to the torque generator's command, N m, shape
+            (n,), held over the horizon (the disturbance observer's ``-r``): the applied torque
+            is ``T + offset``, so the torque rows (Eq. 24-25) bound ``T_i + offset``. None: zeros.
     """
 
     t_s: float
@@ -364,6 +367,7 @@ class MPCStage:
     force_upper_substeps_N: FloatArray | None = None
     initial_penetration_m: float | None = None
     contact_stiffness_N_per_m: float | None = None
+    torque_offset_Nm: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -603,9 +607,10 @@ def check_stage(
         ("reference_features_px", stage.reference_features_px, (n_p, m), True),
         ("force_upper_N", stage.force_upper_N, (n_p,), False),
         ("force_upper_substeps_N", stage.force_upper_substeps_N, (n_sub,), False),
+        ("torque_offset_Nm", stage.torque_offset_Nm, (n,), True),
     )
     for name, value, shape, finite in arrays:
-        if value is None and name == "force_upper_substeps_N":
+        if value is None and name in ("force_upper_substeps_N", "torque_offset_Nm"):
             continue
         arr = np.asarray(value, dtype=np.float64)
         if arr.shape != shape:
