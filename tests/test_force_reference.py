@@ -108,7 +108,7 @@ def test_the_reference_starts_at_the_tool_and_lands_slowly_in_the_band(ctx) -> N
 
 
 def test_force_mode_ramps_to_the_feedforward_penetration_at_the_approach_speed(ctx) -> None:
-    ref = make(ctx, approach_speed_m_s=0.01)
+    ref = make(ctx, approach_speed_m_s=0.01, seek_lead_m=0.0)
     settle(ref, ctx, 0.0, Contact(penetration_m=0.0))
     assert ref.reference_penetration_m == pytest.approx(-1e-3)
     position = ctx.robot.ee_position(Q_P1)
@@ -120,6 +120,14 @@ def test_force_mode_ramps_to_the_feedforward_penetration_at_the_approach_speed(c
     assert np.all(np.diff(values) <= 0.01 * DT_S + 1e-15)
     assert values[-1] == pytest.approx(10.0 / K_N_PER_M)  # F_d / k after (1 + 1) mm / 1 cm/s
     assert ref.correction_m == 0.0  # no integration out of contact (no windup on the way)
+
+
+def test_out_of_contact_the_reference_seeks_the_wall_ahead_of_the_tool(ctx) -> None:
+    ref = make(ctx, seek_lead_m=0.003)
+    settle(ref, ctx, 10.0, Contact(penetration_m=0.0))  # no contact where the wall should be
+    assert ref.reference_penetration_m == pytest.approx(0.003)
+    settle(ref, ctx, 10.0, Contact(10.0, True, 1e-3))  # in contact: back to F_d / k
+    assert ref.reference_penetration_m == pytest.approx(1e-3)
 
 
 def test_correction_integrates_in_contact_and_is_limited(ctx) -> None:

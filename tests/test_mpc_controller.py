@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import fields, replace
 from pathlib import Path
 
+import math
+
 import numpy as np
 import pytest
 from paper_case import DIRECTION, Q_START, paper_context
@@ -351,7 +353,11 @@ def test_the_observer_estimate_is_subtracted_and_bounds_the_torque_rows(
     stages = []
     ctrl = ProposedMPC(
         context,
-        MPCControllerParams(disturbance_observer={"bandwidth_per_s": 30.0}),
+        MPCControllerParams(  # the paper's force path: the raw force is what is compensated
+            disturbance_observer={"bandwidth_per_s": 30.0},
+            force_estimation=None,
+            force_reference=None,
+        ),
         on_step=lambda step: stages.append(step.stage),
     )
     gen = TorqueGenerator(context.robot, context.torque_limit_Nm)
@@ -400,9 +406,10 @@ def test_force_bounds_at_the_substeps_follow_the_command(context: ControllerCont
     ctrl.step(observe(context, 1.95, q, dq))  # the 10 N command starts at 2.0 s
     stage = steps[-1].stage
     assert steps[-1].solution is ctrl.solution and steps[-1].wall_time_ms > 0.0
-    np.testing.assert_allclose(stage.force_upper_N, 10.5)  # t + 0.1 .. t + 0.6 s
+    # F* + delta_f - force_margin_N: 10 + 0.5 - 0.15 at t + 0.1 .. t + 0.6 s
+    np.testing.assert_allclose(stage.force_upper_N, 10.35)
     # F*(t + tau_k) + delta_f: 1.97 s and 1.99 s still before the command.
-    np.testing.assert_allclose(stage.force_upper_substeps_N, [0.5, 0.5] + [10.5] * 7)
+    np.testing.assert_allclose(stage.force_upper_substeps_N, [0.35, 0.35] + [10.35] * 7)
     assert ctrl.solution.force_substep_pred.shape == (9,)
     classical = ClassicalMPC(context)
     assert classical.solver.predictor.n_substeps == 0  # no family F, no sub-steps
@@ -521,3 +528,71 @@ def test_the_robust_force_path_refuses_unused_or_unsupported_settings() -> None:
         where="controller.params.proposed",
     )
     assert paper.admittance is not None and paper.admittance.kp == 1e-3
+
+
+def test_feature_offset_filter_is_a_first_order_low_pass_over_frames() -> None:
+    from vampc.controllers.mpc.controller import feature_offset_step_px
+
+    first = feature_offset_step_px(None, np.array([2.0, -1.0]), math.inf, 0.3)
+    np.testing.assert_array_equal(first, [2.0, -1.0])
+    # a step of the measured offset: o_k = m (1 - a^k), a = exp(-dt / T)
+    offset = np.zeros(2)
+    a = math.exp(-0.02 / 0.3)
+    for k in range(1, 11):
+        offset = feature_offset_step_px(offset, np.array([1.0, 0.0]), 0.02, 0.3)
+        np.testing.assert_allclose(offset, [1.0 - a**k, 0.0], rtol=1e-12)
+
+
+def test_along_force_from_joints_replaces_only_the_image_of_d() -> None:
+    from vampc.controllers.mpc.controller import along_force_from_joints_px
+
+    s0 = np.array([751.3, 207.0])  # the camera: 1.3 px along u (noise, calibration)
+    s_d = np.array([750.0, 208.0])
+    image_d = np.array([500.0, 0.0])  # 500 px/m along u
+    out = along_force_from_joints_px(s0, s_d, image_d, 0.001)  # the joints: 1 mm past p_d
+    np.testing.assert_allclose(out, [750.5, 207.0])  # u from the joints, v from the camera
+    oblique = np.array([300.0, 400.0])
+    out2 = along_force_from_joints_px(s0, s_d, oblique, -0.002)
+    u = oblique / 500.0
+    assert float(u @ out2) == pytest.approx(float(u @ s_d) - 0.002 * 500.0)
+    w = np.array([-u[1], u[0]])  # the other direction is the camera's
+    assert float(w @ out2) == pytest.approx(float(w @ s0))
+
+
+def test_contact_feedforward_is_the_wall_model_within_the_measured_force() -> None:
+    from vampc.controllers.force_estimation import ForceEstimate
+    from vampc.controllers.mpc.controller import contact_feedforward_N
+
+    def estimate(measured_N: float, penetration_m: float) -> ForceEstimate:
+        zero = np.zeros(3)
+        return ForceEstimate(zero, measured_N, True, zero, 1e4, 0.0, penetration_m, True)
+
+    d = np.array([1.0, 0.0, 0.0])
+    # the model 10 N, the filtered measurement 9.8 N (lag): the model, within the margin
+    np.testing.assert_allclose(contact_feedforward_N(estimate(9.8, 1e-3), d, 0.5), [10.0, 0, 0])
+    # an over-estimated wall (model 30 N, measured 10 N): capped at measured + margin
+    np.testing.assert_allclose(contact_feedforward_N(estimate(10.0, 3e-3), d, 0.5), [10.5, 0, 0])
+    # a light touch the estimator has put outside its wall: the measured force
+    np.testing.assert_allclose(contact_feedforward_N(estimate(0.2, -1e-4), d, 0.5), [0.2, 0, 0])
+
+
+def test_force_margin_must_stay_below_the_tolerance() -> None:
+    with pytest.raises(ConfigError, match=r"force_margin_N.*below force_tolerance_N"):
+        parse_params(
+            MPCControllerParams,
+            {"force_tolerance_N": 0.2, "force_margin_N": 0.3},
+            where="controller.params.proposed",
+        )
+
+
+def test_classical_keeps_the_papers_force_path() -> None:
+    from vampc.controllers.mpc.controller import ClassicalMPCParams
+
+    paper = ClassicalMPCParams()
+    assert paper.force_estimation is None and paper.force_reference is None
+    robust = parse_params(
+        ClassicalMPCParams,
+        {"force_estimation": {}, "force_reference": {}},
+        where="controller.params.classical",
+    )
+    assert robust.force_reference is not None

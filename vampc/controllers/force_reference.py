@@ -73,6 +73,10 @@ class ForceReferenceParams:
             the modelled one.
         landing_time_constant_s: Outside the band the reference closes its distance to the
             band with this time constant, s (> 0): ``pen_ref_dot <= v + (dist - band) / T``.
+        seek_lead_m: In force mode out of contact (the wall is farther than estimated: the
+            estimator moves its wall with the tool), the reference leads the tool by at least
+            this much, m (>= 0): the MPC's force rows, not the reference, then set the speed at
+            which the tool seeks the wall.
         correction_time_constant_s: Time constant of the correction's integral law, s (> 0):
             ``e_a_dot = e_f / (k_est T)``, so a constant force error decays with ``T`` whatever
             the stiffness (the estimate normalises the gain).
@@ -88,9 +92,10 @@ class ForceReferenceParams:
     feedforward: Bool = True
     release_standoff_m: NonNegativeNum = 0.001
     approach_speed_m_s: PositiveNum = 0.01
-    landing_speed_m_s: PositiveNum = 0.003
+    landing_speed_m_s: PositiveNum = 0.002
     landing_band_m: NonNegativeNum = 0.005
-    landing_time_constant_s: PositiveNum = 0.2
+    landing_time_constant_s: PositiveNum = 0.15
+    seek_lead_m: NonNegativeNum = 0.003
     correction_time_constant_s: PositiveNum = 0.3
     correction_gate_speed_m_s: PositiveNum = 0.002
     correction_gate_N: PositiveNum = 1.0
@@ -229,6 +234,11 @@ class ForceReference:
         return self._ramping
 
     @property
+    def image_direction(self) -> FloatArray | None:
+        """``J_s J^+ d``, the image of a unit displacement along d, px/m (None before any)."""
+        return self._image_map_d
+
+    @property
     def reference_penetration_m(self) -> float:
         """Penetration of the reference into the estimated wall, m (nan before the first call)."""
         value = self._reference_penetration_m
@@ -285,6 +295,8 @@ class ForceReference:
                 desired_penetration,
                 feedforward=p.feedforward,
             )
+            if not contact.in_contact:
+                target = max(target, tool + p.seek_lead_m)
         else:
             self._correction_m = 0.0  # letting go: the next contact starts unwound
             target = free_mode_penetration_m(desired_penetration, p.release_standoff_m)

@@ -288,6 +288,33 @@ def feature_offset_step_px(
     return measured_px + keep * (offset_px - measured_px)
 
 
+def along_force_from_joints_px(
+    features_px: FloatArray,
+    desired_px: FloatArray,
+    image_direction_px_per_m: FloatArray,
+    offset_along_force_m: float,
+) -> FloatArray:
+    """Features whose component along the image of d comes from the joints (beyond the paper).
+
+    ``s0 + u (u . (s_d + m e) - u . s0)`` with ``m = J_s J^+ d`` (px/m), ``u = m / |m|`` and ``e``
+    the tool's offset from the desired point along d measured by the joints (m): the camera
+    keeps every other image direction.
+
+    Args:
+        features_px: ``s0``, px, shape (2k,).
+        desired_px: ``s_d(t)``, px, shape (2k,).
+        image_direction_px_per_m: ``m``, px/m, shape (2k,).
+        offset_along_force_m: ``e = d . (p(q0) - p_d(t))``, m.
+
+    Returns:
+        The features, px (a new array).
+    """
+    m = image_direction_px_per_m
+    u = m / math.sqrt(float(m @ m))
+    target = float(u @ desired_px) + offset_along_force_m * float(u @ m)
+    return features_px + u * (target - float(u @ features_px))
+
+
 def _prior_stiffness_N_per_m(context: ControllerContext, params: MPCControllerParams) -> float:
     """The estimator's prior: the controller's plane along the command, else ``k_fm_N_per_m``."""
     plane = find_contact_plane(context.environment, context.force_command.direction_world)
@@ -552,6 +579,21 @@ class MPCController(Controller):
         elif self._q_frame is not None and self._frame_time_s < t - _DUE_EPS_S:
             # The frame is older than the joint state: move it to q0 with the feature model.
             s0 = s0 + ctx.features.features(q0) - ctx.features.features(self._q_frame)
+        image_d = None if self.force_reference is None else self.force_reference.image_direction
+        if estimate is not None and estimate.in_contact and image_d is not None:
+            # In contact the joints, not the camera, say where the tool is along the force
+            # direction d: s0's component along the image of d is the desired features' plus
+            # the image of the tool's measured offset from p_d along d (pixel noise and
+            # calibration error would otherwise move the pressing force).
+            s0 = along_force_from_joints_px(
+                s0,
+                np.asarray(obs.desired_features_px, dtype=float),
+                image_d,
+                float(
+                    np.asarray(obs.force_direction_world, dtype=float)
+                    @ (ctx.robot.ee_position(q0) - np.asarray(obs.desired_position_world))
+                ),
+            )
         # s_r,i = s_d(t + i dt) + e_s and F*(t + tau) + delta_f at the grid points and the
         # sub-steps: the desired features of all grid times in one call when the context has
         # the batched form, the force command one call per time, into one array.
