@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import fields, replace
 from pathlib import Path
-
-import math
 
 import numpy as np
 import pytest
