@@ -59,7 +59,9 @@ controller:
       # q_u: the default 0.001. With 6 joints the features pin the arm and the QP is well
       # conditioned; q_u = 0.1 (the 7-joint remedy of issue 10) fails here at t = 1.18 s
       # (elastic QP infeasible). Checked also from a start at (0.52, -0.06, 0.28) m and at 15 N.
-      admittance: {stiffness_N_per_m: 0.0} # Eq. 16-19, pure-damper K_S
+      # The table is known to about 1 mm: a 2 mm landing band (the default 5 mm costs the
+      # eye-in-hand approach 1.5 s of creeping along the optical axis, 1 mm ~ 1 px here).
+      force_reference: {landing_band_m: 0.002}
       sqp: {mode: rti}
 
 simulation:

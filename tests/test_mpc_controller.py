@@ -405,10 +405,10 @@ def test_force_bounds_at_the_substeps_follow_the_command(context: ControllerCont
     ctrl.step(observe(context, 1.95, q, dq))  # the 10 N command starts at 2.0 s
     stage = steps[-1].stage
     assert steps[-1].solution is ctrl.solution and steps[-1].wall_time_ms > 0.0
-    # F* + delta_f - force_margin_N: 10 + 0.5 - 0.15 at t + 0.1 .. t + 0.6 s
-    np.testing.assert_allclose(stage.force_upper_N, 10.35)
+    # F* + delta_f - force_margin_N: 10 + 0.5 - 0.2 at t + 0.1 .. t + 0.6 s
+    np.testing.assert_allclose(stage.force_upper_N, 10.3)
     # F*(t + tau_k) + delta_f: 1.97 s and 1.99 s still before the command.
-    np.testing.assert_allclose(stage.force_upper_substeps_N, [0.35, 0.35] + [10.35] * 7)
+    np.testing.assert_allclose(stage.force_upper_substeps_N, [0.3, 0.3] + [10.3] * 7)
     assert ctrl.solution.force_substep_pred.shape == (9,)
     classical = ClassicalMPC(context)
     assert classical.solver.predictor.n_substeps == 0  # no family F, no sub-steps

@@ -172,7 +172,7 @@ class MPCControllerParams(MPCProgrammeParams):
     force_reference: ForceReferenceParams | None = ForceReferenceParams()
     contact_feedforward_margin_N: NonNegativeNum = 0.5
     feature_offset_time_constant_s: NonNegativeNum = 0.3
-    force_margin_N: NonNegativeNum = 0.15
+    force_margin_N: NonNegativeNum = 0.2
     sqp: SQPSettings = SQPSettings()
     disturbance_observer: DisturbanceObserverParams | None = DisturbanceObserverParams()
 
