@@ -55,6 +55,7 @@ __all__ = [
     "families",
     "row_violation",
     "torque_bounds_Nm",
+    "torque_row_bounds_Nm",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -207,6 +208,45 @@ def torque_bounds_Nm(torque_limit_Nm: FloatArray, margin_Nm: float) -> FloatArra
     return bound
 
 
+def torque_row_bounds_Nm(
+    torque_limit_Nm: FloatArray,
+    margin_Nm: float,
+    margin_beyond_first_Nm: float,
+    horizon_steps: int,
+) -> FloatArray:
+    """The upper bounds of the torque rows of every step, N m (lower bounds: their negatives).
+
+    Step 0: ``T_max - m_T``; steps i >= 1: ``T_max - m_T - m_T'`` (Eq. 24-25 with the margins;
+    docs/mpc.md, "Braking under saturation").
+
+    Args:
+        torque_limit_Nm: Symmetric limits T_max = -T_min per joint, N m, shape (n,).
+        margin_Nm: m_T, N m (>= 0).
+        margin_beyond_first_Nm: m_T', N m (>= 0), the extra margin of steps i >= 1.
+        horizon_steps: N_p.
+
+    Returns:
+        The bounds, shape (N_p, n).
+
+    Raises:
+        ConfigError: Key ``torque_margin_Nm`` if m_T leaves no room within a limit, key
+            ``torque_margin_beyond_first_Nm`` if m_T + m_T' does.
+    """
+    first = torque_bounds_Nm(torque_limit_Nm, margin_Nm)
+    later = first - margin_beyond_first_Nm
+    if horizon_steps > 1 and np.any(later <= 0.0):
+        raise ConfigError(
+            f"{margin_beyond_first_Nm} N m on top of torque_margin_Nm = {margin_Nm} N m leaves "
+            f"no room within the torque limits {np.asarray(torque_limit_Nm).tolist()} N m",
+            key="torque_margin_beyond_first_Nm",
+            value=margin_beyond_first_Nm,
+        )
+    bounds = np.empty((horizon_steps, first.shape[0]))
+    bounds[0] = first
+    bounds[1:] = later
+    return bounds
+
+
 class AccelerationBox(MPCConstraint):
     """A: ``-a_max <= u_i <= a_max`` (Eq. 22b, Eq. 30), hard, as ProxSuite box bounds on U.
 
@@ -240,10 +280,12 @@ class AccelerationBox(MPCConstraint):
 
 
 class TorqueLimits(MPCConstraint):
-    """T: ``T_min + m_T <= M u_i + C dq_i + G + J^T f_i <= T_max - m_T``, i = 0 .. N_p - 1.
+    """T: ``T_min + m_i <= M u_i + C dq_i + G + J^T f_i <= T_max - m_i``, i = 0 .. N_p - 1.
 
-    Eq. 24-25 in exact linear form for a non-diagonal M (docs/paper_notes.md). Step 0 is hard;
-    steps >= 1 are soft if ``soft_beyond_first``.
+    Eq. 24-25 in exact linear form for a non-diagonal M (docs/paper_notes.md), with the margin
+    ``m_0 = m_T`` at step 0 and ``m_i = m_T + m_T'`` at the later steps
+    (:func:`torque_row_bounds_Nm`). Step 0 is hard; steps >= 1 are soft if
+    ``soft_beyond_first``.
 
     Args:
         torque_limit_Nm: Symmetric limits T_max = -T_min per joint, N m, shape (n,).
@@ -251,9 +293,11 @@ class TorqueLimits(MPCConstraint):
         horizon_steps: N_p.
         n_u: N_c n.
         soft_beyond_first: Give steps >= 1 slacks.
+        margin_beyond_first_Nm: m_T', the extra margin of steps >= 1, N m (>= 0).
 
     Raises:
-        ConfigError: If the margin leaves no room within the limits (:func:`torque_bounds_Nm`).
+        ConfigError: If the margins leave no room within the limits
+            (:func:`torque_row_bounds_Nm`).
     """
 
     family = "torque"
@@ -265,13 +309,16 @@ class TorqueLimits(MPCConstraint):
         horizon_steps: int,
         n_u: int,
         soft_beyond_first: bool = True,
+        margin_beyond_first_Nm: float = 0.0,
     ) -> None:
-        bound = torque_bounds_Nm(torque_limit_Nm, margin_Nm)
-        n = bound.shape[0]
+        bounds = torque_row_bounds_Nm(
+            torque_limit_Nm, margin_Nm, margin_beyond_first_Nm, horizon_steps
+        )
+        n = bounds.shape[1]
         soft = np.zeros(horizon_steps * n, dtype=bool)
         soft[n:] = soft_beyond_first
         super().__init__(horizon_steps * n, n_u, soft)
-        self.rows.upper[:] = np.tile(bound, horizon_steps)
+        self.rows.upper[:] = bounds.reshape(-1)
         self.rows.lower[:] = -self.rows.upper
 
     def linearise(self, lin: Linearisation, stage: MPCStage) -> ConstraintRows:
@@ -469,7 +516,8 @@ def build_constraints(
 
     Raises:
         ControllerError: If a limit of the context has the wrong shape or is inconsistent.
-        ConfigError: If ``programme.torque_margin_Nm`` leaves no room within the torque limits.
+        ConfigError: If ``programme.torque_margin_Nm`` (or with
+            ``programme.torque_margin_beyond_first_Nm``) leaves no room within the torque limits.
     """
     n_p1, n, n_u = matrices.q_from_u.shape
     n_p = n_p1 - 1
@@ -483,6 +531,7 @@ def build_constraints(
                 n_p,
                 n_u,
                 programme.soft_torque_beyond_first,
+                programme.torque_margin_beyond_first_Nm,
             )
         )
     stack.append(ImageBounds(context.image_lower_px, context.image_upper_px, n_p, n_u))

@@ -94,7 +94,8 @@ class MPCControllerParams(MPCProgrammeParams):
     The programme's parameters (:class:`~vampc.controllers.mpc.problem.MPCProgrammeParams`:
     ``horizon_steps``, ``control_horizon_steps``, ``prediction_dt_s``, ``q_x``, ``q_u``,
     ``k_fm_N_per_m``, ``terminal_tolerance_px``, ``force_tolerance_N``, ``force_substeps``,
-    ``slack_penalty``, ``torque_margin_Nm``, ``soft_torque_beyond_first``) at the top level, the
+    ``slack_penalty``, ``torque_margin_Nm``, ``soft_torque_beyond_first``,
+    ``torque_margin_beyond_first_Nm``, ``torque_slack_penalty_per_Nm``) at the top level, the
     visual admittance and the SQP nested::
 
         proposed:

@@ -13,12 +13,14 @@ the same URDF):
   dt^2/2 u_i``, ``dq_{i+1} = dq_i + dt u_i``, ``s_i = s0 + sigma(q_i) - sigma(q0)``, penetration
   ``phi_i = phi0 + d . (p(q_i) - p(q0))`` and ``F_i = K_fm max(0, phi_i)``;
 - cost (Eq. 21): ``sum_{i=1}^{N_p} q_x |s_i - s_r,i|^2 + sum_{i<N_c} q_u |u_i|^2`` plus
-  ``rho sum(slacks)``;
+  ``sum rho_f slack`` (``rho_f``: the slack's family's penalty,
+  ``MPCProgrammeParams.family_slack_penalty``);
 - hard rows: the acceleration box (Eq. 22b, 30; as variable bounds) and the torque rows of step 0
   (Eq. 24-25, ``M u + C dq + G + J^T f`` within ``+-(T_max - m_T)``); soft rows: torque at steps
-  ``i >= 1`` (if ``soft_torque_beyond_first``), image bounds (Eq. 27), force ``K_fm phi <= F* +
-  delta_f`` (Eq. 28) at the grid points and at the force sub-steps ``i dt + theta`` inside the
-  intervals (state ``q_i + theta dq_i + theta^2/2 u_i``, exact), terminal
+  ``i >= 1`` (if ``soft_torque_beyond_first``; within ``+-(T_max - m_T - m_T')``), image
+  bounds (Eq. 27), force ``K_fm phi <= F* + delta_f`` (Eq. 28) at the grid points and at the
+  force sub-steps ``i dt + theta`` inside the intervals (state ``q_i + theta dq_i + theta^2/2
+  u_i``, exact), terminal
   ``sqrt(e^T e + 1e-12) <= delta_tc`` (Eq. 26), joint position and velocity limits (Eq. 22c).
 
 The ``nlpsol('ipopt')`` is built once, in the constructor: the measured state, the force
@@ -39,7 +41,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from vampc.controllers.mpc.constraints import torque_bounds_Nm
+from vampc.controllers.mpc.constraints import torque_row_bounds_Nm
 from vampc.controllers.mpc.prediction import find_contact_plane
 from vampc.controllers.mpc.problem import (
     CONSTRAINT_FAMILIES,
@@ -158,11 +160,18 @@ class IpoptSolver:
         self._dq_limit = per_joint(context.velocity_limit_rad_s, "velocity limit")
         self._s_lower = per_feature(context.image_lower_px, "image lower bound")
         self._s_upper = per_feature(context.image_upper_px, "image upper bound")
-        margin = programme.torque_margin_Nm
-        if programme.torque_limits:
-            torque_bounds_Nm(self._torque_limit, margin)  # ConfigError if no room is left
-        self._tau_upper = self._torque_limit - margin
-        self._tau_lower = -self._torque_limit + margin
+        # Per step i: +-(T_max - m_T) at step 0, +-(T_max - m_T - m_T') later (constraints.py).
+        self._tau_upper = (
+            torque_row_bounds_Nm(  # ConfigError if no room is left
+                self._torque_limit,
+                programme.torque_margin_Nm,
+                programme.torque_margin_beyond_first_Nm,
+                programme.horizon_steps,
+            )
+            if programme.torque_limits
+            else np.tile(self._torque_limit, (programme.horizon_steps, 1))
+        )
+        self._tau_lower = -self._tau_upper
 
         try:
             self._robot_cs = CasadiRobotModel.from_robot_model(robot)
@@ -255,6 +264,7 @@ class IpoptSolver:
         lbg: list[float] = []
         ubg: list[float] = []
         slacks: list[Any] = []
+        penalties: list[float] = []  # rho of each slack (its family's)
         n_slack = 0
         rows: dict[str, list[_Rows]] = {family: [] for family in CONSTRAINT_FAMILIES}
 
@@ -276,6 +286,7 @@ class IpoptSolver:
                     continue
                 slack = cs.SX.sym(f"{family}_slack_{n_slack}")
                 slacks.append(slack)
+                penalties.append(prog.family_slack_penalty(family))
                 n_slack += 1
                 if has_upper:  # g - sigma <= ub
                     g.append(expr[j] - slack)
@@ -288,12 +299,12 @@ class IpoptSolver:
             rows[family].append(_Rows(start, len(g), slack_start, n_slack))
 
         if prog.torque_limits:  # T (Eq. 24-25): step 0 hard, later steps soft if requested
-            add_hard("torque", torque[0], self._tau_lower, self._tau_upper)
+            add_hard("torque", torque[0], self._tau_lower[0], self._tau_upper[0])
             for i in range(1, n_p):
                 if prog.soft_torque_beyond_first:
-                    add_soft("torque", torque[i], self._tau_lower, self._tau_upper)
+                    add_soft("torque", torque[i], self._tau_lower[i], self._tau_upper[i])
                 else:
-                    add_hard("torque", torque[i], self._tau_lower, self._tau_upper)
+                    add_hard("torque", torque[i], self._tau_lower[i], self._tau_upper[i])
         for i in range(1, n_p + 1):  # I (Eq. 27)
             add_soft("image", s_pred[i], self._s_lower, self._s_upper)
         force_g_rows: list[int] = []
@@ -313,7 +324,7 @@ class IpoptSolver:
 
         slack_vector = cs.vertcat(*slacks) if slacks else cs.SX(0, 1)
         x = cs.vertcat(cs.vec(u_all), slack_vector)
-        objective = cost + prog.slack_penalty * cs.sum1(slack_vector)
+        objective = cost + cs.dot(cs.DM(penalties), slack_vector) if slacks else cost
         self._nlp = {"x": x, "p": p, "f": objective, "g": cs.vertcat(*g)}
         self._n_u = n * n_c
         self._n_slack = n_slack
@@ -504,7 +515,7 @@ class IpoptSolver:
             cost=cost,
             violations=maxima,
             l1_violation=l1,
-            merit=cost + prog.slack_penalty * sum(l1.values()),
+            merit=cost + sum(prog.family_slack_penalty(f) * v for f, v in l1.items()),
             max_hard_violation=float(np.concatenate(hard).max(initial=0.0)),
         )
 

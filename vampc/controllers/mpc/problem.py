@@ -103,12 +103,27 @@ class MPCProgrammeParams:
             ``k / rate_Hz`` inside the first interval, and at the S - 1 interior points
             ``i dt + j dt / S`` of every later interval. 1: no points in the later intervals.
             Default 2 (their midpoints; docs/mpc.md for the cost of larger S).
-        slack_penalty: rho, exact-penalty weight per unit of slack (each family's unit).
+        slack_penalty: rho, exact-penalty weight per unit of slack (each family's unit), for
+            every family but the torque rows (``torque_slack_penalty_per_Nm``).
         torque_margin_Nm: m_T, torque rows use [T_min + m_T, T_max - m_T], N m. Not in the paper:
             a robustness margin for the drift of the measured state during the 20 ms between MPC
             updates (the torque generator recomputes the torque at 1 kHz); without it the
             commanded torque exceeds 20 N m by about 0.13 N m in the paper scenario.
         soft_torque_beyond_first: Torque rows of steps i >= 1 get slacks (step 0 stays hard).
+        torque_margin_beyond_first_Nm: m_T', extra margin of the torque rows of steps i >= 1:
+            they use [T_min + m_T + m_T', T_max - m_T - m_T'], N m (step 0 keeps m_T). Not in
+            the paper: a reserve for braking (docs/mpc.md, "Braking under saturation"). The
+            closed loop executes 20 ms of each plan's 0.1 s first step and re-plans, so a plan
+            that saves its braking for a later step at the torque limit postpones it again at
+            every call; with the future steps' limits tightened, the plan brakes earlier and
+            the first step's looser limit leaves room to brake harder than planned. 0 turns it
+            off.
+        torque_slack_penalty_per_Nm: rho of the torque rows' slacks, per N m. Larger than
+            ``slack_penalty`` so that the soft torque rows are exact (hard whenever the hard
+            problem is feasible): during the approach the feature error (up to about 250 px)
+            gives the torque rows multipliers above 1e6, and with rho = 1e6 the plan assumed
+            up to 6 N m of braking torque past the limit (docs/mpc.md, "Braking under
+            saturation").
     """
 
     horizon_steps: PositiveInt = 6
@@ -123,6 +138,8 @@ class MPCProgrammeParams:
     slack_penalty: PositiveNum = 1e6
     torque_margin_Nm: NonNegativeNum = 0.5
     soft_torque_beyond_first: Bool = True
+    torque_margin_beyond_first_Nm: NonNegativeNum = 0.75
+    torque_slack_penalty_per_Nm: PositiveNum = 1e8
 
     @field_validator("control_horizon_steps")
     @classmethod
@@ -138,6 +155,17 @@ class MPCProgrammeParams:
         if value == 0.0 and info.data.get("q_x") == 0.0:
             raise ValueError("q_x and q_u must not both be 0")
         return value
+
+    def family_slack_penalty(self, family: str) -> float:
+        """rho of the slacks of one constraint family (:data:`CONSTRAINT_FAMILIES`).
+
+        ``torque_slack_penalty_per_Nm`` for ``"torque"``, ``slack_penalty`` for the others. The
+        L1 merit of docs/mpc.md is ``J + sum_f rho_f * (sum of family f's slacks)``.
+
+        Args:
+            family: The family's name.
+        """
+        return self.torque_slack_penalty_per_Nm if family == "torque" else self.slack_penalty
 
 
 @params_dataclass
@@ -419,7 +447,8 @@ class MPCEvaluation:
         cost: J of Eq. 21 without slacks.
         violations: Family name -> largest violation of its rows (>= 0, family units).
         l1_violation: Family name -> sum of the violations of its soft rows (what rho multiplies).
-        merit: cost + rho * sum of the soft rows' violations (the L1 merit function).
+        merit: cost + sum over the families of rho_f * the sum of their soft rows' violations
+            (the L1 merit function; :meth:`MPCProgrammeParams.family_slack_penalty`).
         max_hard_violation: Largest violation of the hard rows (acceleration box, torque step 0).
     """
 

@@ -10,15 +10,16 @@ each :meth:`ProxQPSolver.solve` calls ``update(...)`` and ``solve()`` with the i
 
 :class:`SoftQP` is the QP of one SQP iteration with soft rows (docs/mpc.md, exact L1 penalty)::
 
-    min_{U, sigma} 1/2 U^T H U + g^T U + rho 1^T sigma
+    min_{U, sigma} 1/2 U^T H U + g^T U + rho^T sigma
     s.t.  lower_r <= G_r U <= upper_r                         (hard rows)
           lower_r - sigma_r <= G_r U <= upper_r + sigma_r     (soft rows), sigma >= 0, box on U
 
 It is solved in two stages with two ProxSuite objects, both allocated once:
 
 1. the *hard* QP (no slacks, every row hard; n = N_c n variables). If it is solved and every
-   soft row's multiplier satisfies ``|z_r| <= rho``, its solution with ``sigma = 0`` satisfies
+   soft row's multiplier satisfies ``|z_r| <= rho_r``, its solution with ``sigma = 0`` satisfies
    the KKT conditions of the L1 problem above, so it *is* the L1 solution (exact penalty);
+   (``rho_r``: the penalty of row r; one for all rows, or one per row);
 2. otherwise the *elastic* QP with one slack per soft row (a two-sided row is split into its
    two one-sided rows sharing the slack), a tiny Hessian regularisation on the slacks.
 
@@ -507,7 +508,9 @@ class SoftQP:
     Args:
         n_u: Number of decision variables (without slacks).
         soft: Soft mask of the rows, shape (r,) (constant).
-        slack_penalty: rho per unit of slack, in the units of the objective handed in.
+        slack_penalty: rho per unit of slack, in the units of the objective handed in: one
+            number for every soft row, or one per row, shape (r,) (the hard rows' entries are
+            not used).
         eps_abs: ProxSuite absolute tolerance.
         max_iterations: ProxSuite iteration cap of the elastic stage.
         hard_max_iterations: ProxSuite iteration cap of the hard stage: ProxSuite does not always
@@ -528,20 +531,26 @@ class SoftQP:
         self,
         n_u: int,
         soft: BoolArray,
-        slack_penalty: float,
+        slack_penalty: float | FloatArray,
         *,
         eps_abs: float = 1e-7,
         max_iterations: int = 1000,
         hard_max_iterations: int = 50,
         clock: Callable[[], float] = DEADLINE_CLOCK,
     ) -> None:
-        if not slack_penalty > 0.0:
-            raise SolverError(f"slack_penalty must be > 0, got {slack_penalty}")
         self.n_u = int(n_u)
         self.soft = np.asarray(soft, dtype=bool).copy()
         self.n_rows = r = int(self.soft.shape[0])
-        self.slack_penalty = float(slack_penalty)
         self.soft_index = np.flatnonzero(self.soft)
+        penalty = np.asarray(slack_penalty, dtype=np.float64)
+        if penalty.ndim and penalty.shape != (r,):
+            raise SolverError(
+                f"slack_penalty must be a number or have shape ({r},), got {penalty.shape}"
+            )
+        #: rho of each soft row (in the order of ``soft_index``), in the objective's units.
+        self.slack_penalty = np.broadcast_to(penalty, (r,))[self.soft_index].copy()
+        if not np.all(self.slack_penalty > 0.0) or (penalty.ndim == 0 and not penalty > 0.0):
+            raise SolverError(f"slack_penalty must be > 0, got {slack_penalty}")
         self.hard_index = np.flatnonzero(~self.soft)
         n_s = self.n_slacks = int(self.soft_index.shape[0])
 
@@ -730,7 +739,7 @@ class SoftQP:
         )  # fmt: skip
 
     def _multipliers_within_penalty(self, z: FloatArray, inv_norm: FloatArray) -> bool:
-        """Whether every soft row's multiplier ``|z_r / ||G_r|| |`` is at most the penalty rho.
+        """Whether every soft row's multiplier ``|z_r / ||G_r|| |`` is at most its penalty rho_r.
 
         Args:
             z: The hard stage's multipliers of the scaled rows, shape (r,).
@@ -741,7 +750,7 @@ class SoftQP:
         soft = self._soft_rows
         scaled = self._soft_multipliers
         np.multiply(z[soft], inv_norm[soft], out=scaled)
-        return bool(np.abs(scaled, out=scaled).max() <= self.slack_penalty)
+        return bool(np.all(np.abs(scaled, out=scaled) <= self.slack_penalty))
 
     def _hard_violation(self, u: FloatArray) -> float:
         """Largest violation of the hard rows and of the box by ``u`` (row and box units)."""

@@ -13,7 +13,8 @@ The SQP (:class:`SQPSolver`, ``solver: proxsuite``):
   (:mod:`~vampc.controllers.mpc.constraints`), soft rows with L1 slacks
   (:class:`~vampc.controllers.mpc.qp.SoftQP`).
 - Step ``dU = U_qp - U`` with backtracking (halving, at most ``max_backtracks`` times) on the
-  L1 merit ``J(U) + rho * sum of row violations`` (exact, except that a row's violation up to
+  L1 merit ``J(U) + sum_r rho_r violation_r`` (rho_r: the family's penalty,
+  ``MPCProgrammeParams.family_slack_penalty``; exact, except that a row's violation up to
   the residual the QP solution itself leaves on it is not counted,
   :meth:`SQPSolver._merit_value`) with an Armijo test against the decrease predicted by the QP
   model.
@@ -143,12 +144,24 @@ class SQPSolver:
         soft = (
             np.concatenate([c.rows.soft for c in self.constraints]) if start else np.zeros(0, bool)
         )
+        # rho of each row: its family's (MPCProgrammeParams.family_slack_penalty), for the soft
+        # rows' slacks and the L1 merit.
+        self._row_penalty = (
+            np.concatenate(
+                [
+                    np.full(c.n_rows, programme.family_slack_penalty(c.family))
+                    for c in self.constraints
+                ]
+            )
+            if start
+            else np.zeros(0)
+        )
         # Objective scaled by 1 / (2 q_x) (or 1 / (2 q_u)) for conditioning; rho scaled alike.
         self._scale = 1.0 / (2.0 * (programme.q_x if programme.q_x > 0.0 else programme.q_u))
         self.qp = SoftQP(
             self.n_u,
             soft,
-            programme.slack_penalty * self._scale,
+            self._row_penalty * self._scale,
             eps_abs=self.settings.qp_eps_abs,
             max_iterations=self.settings.qp_max_iterations,
             clock=clock,
@@ -257,9 +270,7 @@ class SQPSolver:
                 status = "converged"
                 break
             last_qp = res.u
-            model = self._model_cost(lin, stage, res.u) + self.programme.slack_penalty * float(
-                res.row_slack.sum()
-            )
+            model = self._model_cost(lin, stage, res.u) + float(self._row_penalty @ res.row_slack)
             self._qp_residual_tolerance(res)
             merit = self._merit_value(cost, self._viol, self._box_viol)
             predicted = min(model - merit, 0.0)
@@ -330,7 +341,7 @@ class SQPSolver:
         box_viol = row_violation(lin.u_flat, self._box_lower, self._box_upper)
         violations["acceleration"] = float(np.max(box_viol, initial=0.0))
         hard = max(hard, violations["acceleration"])
-        soft_total = 0.0
+        penalised = 0.0
         for c in self.constraints:
             if c.n_rows == 0:
                 continue
@@ -338,10 +349,10 @@ class SQPSolver:
             v = rows.violation()
             violations[c.family] = float(np.max(v, initial=0.0))
             l1[c.family] = float(v[rows.soft].sum())
-            soft_total += l1[c.family]
+            penalised += self.programme.family_slack_penalty(c.family) * l1[c.family]
             if np.any(~rows.soft):
                 hard = max(hard, float(np.max(v[~rows.soft])))
-        merit = cost + self.programme.slack_penalty * soft_total
+        merit = cost + penalised
         return MPCEvaluation(
             cost=cost, violations=violations, l1_violation=l1, merit=merit, max_hard_violation=hard
         )
@@ -491,19 +502,21 @@ class SQPSolver:
         return self._merit_value(cost, viol, box_viol), cost
 
     def _merit_value(self, cost: float, viol: FloatArray, box_viol: FloatArray) -> float:
-        """``J + rho * sum(max(0, violation - tolerance))`` over the rows and the box.
+        """``J + sum(rho_r max(0, violation_r - tolerance_r))`` over the rows and the box.
 
         The tolerances (:meth:`_qp_residual_tolerance`) are the QP's own residuals at the step
         being tried: a row's violation up to what the QP solution itself leaves on the
-        linearised row is QP noise, which ``rho`` (1e6) would otherwise turn into merit
-        increases that reject every full step along active curved rows (the SQP then crawls
-        with the smallest step). They are 0 before the first QP; :meth:`evaluate` and the
+        linearised row is QP noise, which ``rho`` (1e6; 1e8 on the torque rows) would turn into
+        merit increases that reject every full step along active curved rows (the SQP then
+        crawls with the smallest step). They are 0 before the first QP; :meth:`evaluate` and the
         reported slacks are exact.
         """
-        excess = float(np.maximum(box_viol - self._tol_box, 0.0).sum())
+        merit = cost + self.programme.slack_penalty * float(
+            np.maximum(box_viol - self._tol_box, 0.0).sum()
+        )
         if self.n_rows:
-            excess += float(np.maximum(viol - self._tol_rows, 0.0).sum())
-        return cost + self.programme.slack_penalty * excess
+            merit += float(self._row_penalty @ np.maximum(viol - self._tol_rows, 0.0))
+        return merit
 
     def _qp_residual_tolerance(self, res: Any) -> None:
         """Per-row (and box) violation the QP solution leaves beyond its slacks."""
@@ -586,9 +599,9 @@ class SQPSolver:
         return np.where(self._soft, row_violation(values, self._row_lower, self._row_upper), 0.0)
 
     def _model_merit(self, lin: Linearisation, stage: MPCStage, plan: FloatArray) -> float:
-        """The QP model of the L1 merit at ``plan``: Gauss-Newton cost + rho * soft violations."""
-        soft = float(self._soft_violation(lin, plan).sum())
-        return self._model_cost(lin, stage, plan) + self.programme.slack_penalty * soft
+        """The QP model of the L1 merit at ``plan``: Gauss-Newton cost + rho_r * soft violations."""
+        soft = float(self._row_penalty @ self._soft_violation(lin, plan))
+        return self._model_cost(lin, stage, plan) + soft
 
     def _hard_violation(self, lin: Linearisation, plan: FloatArray) -> float:
         """Largest violation of the box and the hard rows by ``plan``, linearised at ``lin``.
