@@ -30,7 +30,11 @@ from vampc.model.robot import RobotModel
 from vampc.scenario.load import load_scenario
 from vampc.sim.loop import build_controller, simulate
 
-PROGRAMME = MPCProgramme(torque_margin_Nm=0.0)
+#: Torque rows at the limits themselves, one penalty for every family: the cases below (which
+#: iterate a truncated QP reaches) were built on that programme.
+PROGRAMME = MPCProgramme(
+    torque_margin_Nm=0.0, torque_margin_beyond_first_Nm=0.0, torque_slack_penalty_per_Nm=1e6
+)
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "two_link_paper.yaml"
 
 

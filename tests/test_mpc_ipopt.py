@@ -122,14 +122,18 @@ class _State:
 
 
 # Along the approach (free space, targets on the wall) and in contact. "approach_braking" has
-# the hard step-0 torque row active; "torque_slack" cannot brake within the torque limit, so
-# that later torque rows need slack (the exact penalty); "contact_push" and "contact_release"
+# the hard step-0 torque row active; "braking_at_limit" brakes with later torque rows at their
+# tightened bound (with one penalty of 1e6 for every family it took 5.7 N m of torque slack
+# although a plan within the limits exists: docs/mpc.md, "Braking under saturation");
+# "torque_slack" (falling at 2 m/s) cannot brake within the torque limit, so that later torque
+# rows need slack (the exact penalty); "contact_push" and "contact_release"
 # have the force rows active (F* + delta_f = 10.5 N and 0.5 N), the reference beyond the wall.
 TWO_LINK_STATES = (
     _State("start", 1.3, 0.8660254037844386, (0.0, 0.0), 0.0, (1.5, 0.4), 0.5),
     _State("approach_moving", 1.42, 0.6, (0.4, -0.9), 0.0, (1.5, 0.4), 0.5, 0.5),
     _State("approach_braking", 1.4, 0.3, (0.2, -0.5), 0.0, (1.5, 0.4), 0.5, 0.8),
-    _State("torque_slack", 1.45, 0.3, (0.0, -0.8), 0.0, (1.5, 0.4), 0.5, 0.8, True),
+    _State("braking_at_limit", 1.45, 0.3, (0.0, -0.8), 0.0, (1.5, 0.4), 0.5, 0.8),
+    _State("torque_slack", 1.2, 0.3, (0.3, -2.0), 0.0, (1.5, 0.4), 0.5, 0.8, True),
     _State("contact_push", 1.5005, 0.4, (0.0, 0.0), 5.0, (1.503, 0.4), 10.5, 2.5),
     _State("contact_slide", 1.501, 0.41, (0.0, 0.01), 10.0, (1.5012, 0.42), 10.5, 3.0),
     _State("contact_release", 1.501, 0.41, (0.0, 0.0), 10.0, (1.5012, 0.41), 0.5, 4.1),
@@ -234,6 +238,12 @@ def test_ipopt_active_constraints(
     braking = ipopt_two_link.solve(_stage(two_link_context, STATES["approach_braking"]))
     bound = 20.0 - programme.torque_margin_Nm  # the margin m_T of the torque rows
     assert np.abs(braking.torque_pred[0]).max() == pytest.approx(bound, abs=1e-6)
+    # Later steps keep m_T' more: 20 - 0.5 - 0.75 = 18.75 N m, reached while braking.
+    ipopt_two_link.reset()
+    at_limit = ipopt_two_link.solve(_stage(two_link_context, STATES["braking_at_limit"]))
+    later = np.abs(at_limit.torque_pred[1:]).max(axis=1)
+    assert later.max() == pytest.approx(18.75, abs=1e-6)
+    assert np.count_nonzero(later > 18.75 - 1e-6) >= 3
     for name, upper in (("contact_push", 10.5), ("contact_release", 0.5)):
         ipopt_two_link.reset()
         sol = ipopt_two_link.solve(_stage(two_link_context, STATES[name]))
@@ -338,7 +348,7 @@ def _sqp(context: ControllerContext, programme: MPCProgramme) -> MPCSolver:
 
 
 def _qp_tolerance_merit(solver: MPCSolver, stage: MPCStage, u: np.ndarray) -> float:
-    """rho * the part of each soft row's violation at ``u`` within the QP tolerance of that row.
+    """rho_f * the part of each soft row's violation at ``u`` within the QP tolerance of that row.
 
     ProxSuite solves the rows scaled to unit norm to ``qp_eps_abs``, so a row of the SQP's plan
     may be violated by up to ``qp_eps_abs * ||G_r||`` in its own units.
@@ -354,8 +364,9 @@ def _qp_tolerance_merit(solver: MPCSolver, stage: MPCStage, u: np.ndarray) -> fl
             continue
         rows = c.linearise(lin, stage)
         tol = eps * np.linalg.norm(rows.jacobian, axis=1)
-        total += float(np.minimum(rows.violation(), tol)[rows.soft].sum())
-    return solver.programme.slack_penalty * total
+        within = float(np.minimum(rows.violation(), tol)[rows.soft].sum())
+        total += solver.programme.family_slack_penalty(c.family) * within
+    return total
 
 
 def _compare(sqp_solver: MPCSolver, ipopt_solver: IpoptSolver, stage: MPCStage) -> None:
@@ -370,7 +381,7 @@ def _compare(sqp_solver: MPCSolver, ipopt_solver: IpoptSolver, stage: MPCStage) 
     sqp_eval = ipopt_solver.evaluate(stage, sqp_sol.u)
     ipopt_eval = ipopt_solver.evaluate(stage, ipopt_sol.u)
     # The SQP's QPs hold each row to eps_abs * ||row|| (unit-norm rows in ProxSuite): that part
-    # of a row's violation is QP tolerance, which rho (1e6) would turn into merit.
+    # of a row's violation is QP tolerance, which rho (1e6, 1e7 for torque) would turn into merit.
     allowance = _qp_tolerance_merit(sqp_solver, stage, sqp_sol.u)
     assert sqp_eval.merit == pytest.approx(ipopt_eval.merit, rel=COST_RTOL, abs=allowance)
     assert sqp_sol.cost == pytest.approx(ipopt_sol.cost, rel=COST_RTOL)

@@ -119,11 +119,12 @@ class MPCProgrammeParams:
             the first step's looser limit leaves room to brake harder than planned. 0 turns it
             off.
         torque_slack_penalty_per_Nm: rho of the torque rows' slacks, per N m. Larger than
-            ``slack_penalty`` so that the soft torque rows are exact (hard whenever the hard
-            problem is feasible): during the approach the feature error (up to about 250 px)
+            ``slack_penalty`` so that the soft torque rows are exact (met whenever a plan within
+            the limits exists): during the approach the feature error (up to about 250 px)
             gives the torque rows multipliers above 1e6, and with rho = 1e6 the plan assumed
-            up to 6 N m of braking torque past the limit (docs/mpc.md, "Braking under
-            saturation").
+            up to 6 N m of braking torque past the limit. 3e6 was not enough from the farthest
+            start measured; 1e8 made the elastic QP at first contact on the paper case take
+            20 ms (docs/mpc.md, "Braking under saturation").
     """
 
     horizon_steps: PositiveInt = 6
@@ -139,7 +140,7 @@ class MPCProgrammeParams:
     torque_margin_Nm: NonNegativeNum = 0.5
     soft_torque_beyond_first: Bool = True
     torque_margin_beyond_first_Nm: NonNegativeNum = 0.75
-    torque_slack_penalty_per_Nm: PositiveNum = 1e8
+    torque_slack_penalty_per_Nm: PositiveNum = 1e7
 
     @field_validator("control_horizon_steps")
     @classmethod

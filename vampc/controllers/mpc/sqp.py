@@ -506,7 +506,7 @@ class SQPSolver:
 
         The tolerances (:meth:`_qp_residual_tolerance`) are the QP's own residuals at the step
         being tried: a row's violation up to what the QP solution itself leaves on the
-        linearised row is QP noise, which ``rho`` (1e6; 1e8 on the torque rows) would turn into
+        linearised row is QP noise, which ``rho`` (1e6; 1e7 on the torque rows) would turn into
         merit increases that reject every full step along active curved rows (the SQP then
         crawls with the smallest step). They are 0 before the first QP; :meth:`evaluate` and the
         reported slacks are exact.
