@@ -16,6 +16,7 @@ from vampc.controllers.mpc.constraints import (
     build_constraints,
     families,
     row_violation,
+    torque_row_bounds_Nm,
 )
 from vampc.controllers.mpc.prediction import Predictor
 from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
@@ -82,6 +83,32 @@ def test_torque_rows_are_the_predicted_torques_with_hard_first_step(setup) -> No
     assert not hard.rows.soft.any()
     with pytest.raises(ConfigError, match="leaves no room") as info:
         TorqueLimits(np.full(2, 20.0), 25.0, 6, pred.n_u)
+    assert info.value.key == "torque_margin_Nm"
+
+
+def test_later_torque_rows_keep_the_extra_margin(setup) -> None:
+    ctx, _prog, pred, _stage = setup
+    # Step 0: T_max - m_T; steps >= 1: T_max - m_T - m_T' (limits 20 and 10 N m).
+    bounds = torque_row_bounds_Nm(np.array([20.0, 10.0]), 0.5, 0.75, 3)
+    np.testing.assert_allclose(bounds, [[19.5, 9.5], [18.75, 8.75], [18.75, 8.75]])
+    torque = TorqueLimits(np.array([20.0, 10.0]), 0.5, 6, pred.n_u, True, 0.75)
+    np.testing.assert_allclose(torque.rows.upper[:2], [19.5, 9.5])
+    np.testing.assert_allclose(torque.rows.upper[2:], np.tile([18.75, 8.75], 5))
+    np.testing.assert_allclose(torque.rows.lower, -torque.rows.upper)
+    assert not torque.rows.soft[:2].any() and torque.rows.soft[2:].all()
+    # The programme's default reaches the stack: 20 - 0.5 - 0.75 at steps >= 1.
+    default = MPCProgramme()
+    assert default.torque_margin_beyond_first_Nm == 0.75
+    stack = build_constraints(ctx, default, pred.matrices)
+    rows = next(c for c in stack if c.family == "torque").rows
+    np.testing.assert_allclose(rows.upper, np.r_[19.5, 19.5, np.full(10, 18.75)])
+    # No room left at the later steps: the key of the extra margin; one step has none.
+    with pytest.raises(ConfigError, match="on top of torque_margin_Nm = 0.5 N m") as info:
+        torque_row_bounds_Nm(np.array([20.0, 1.0]), 0.5, 0.5, 6)
+    assert info.value.key == "torque_margin_beyond_first_Nm"
+    assert torque_row_bounds_Nm(np.array([20.0, 1.0]), 0.5, 0.5, 1).shape == (1, 2)
+    with pytest.raises(ConfigError, match="leaves no room") as info:
+        torque_row_bounds_Nm(np.array([20.0, 1.0]), 1.0, 0.0, 6)
     assert info.value.key == "torque_margin_Nm"
 
 

@@ -383,6 +383,56 @@ def test_short_closed_loop_on_the_paper_scenario() -> None:
             assert np.max(np.abs(log.tau_cmd_Nm)) <= 20.0 + 0.5  # between MPC updates: drift
 
 
+def _approach(write_scenario, overrides: dict) -> tuple[float, float, dict]:
+    """The approach phase (1.5 s) of the paper case with ``overrides``: (pass, penetration, m).
+
+    pass: the largest distance of the tip past P1 = (1.5, 0.4) m along the approach direction
+    (from the start to P1), m; penetration: the largest x - 1.5 m (the wall at x = 1.5 m).
+    """
+    from vampc.analysis.metrics import compute_metrics
+    from vampc.sim.loop import simulate
+
+    scenario = load_scenario(write_scenario(overrides))
+    log = simulate(scenario, duration_s=1.5)
+    tip = log.position_world[:, :2]
+    p1 = np.array([1.5, 0.4])
+    direction = (p1 - tip[0]) / np.linalg.norm(p1 - tip[0])
+    return (
+        float(np.max((tip - p1) @ direction)),
+        float(np.max(tip[:, 0] - 1.5)),
+        (compute_metrics(log, scenario)),
+    )
+
+
+@pytest.mark.parametrize(
+    ("start_offset_rad", "limit_Nm"),
+    [((0.0, 0.0), 18.0), ((0.2, -0.2), 20.0)],
+    ids=["limit_18_Nm", "start_offset"],
+)
+def test_the_mpc_stops_at_p1_when_joint_1_saturates_while_braking(
+    write_scenario, start_offset_rad: tuple[float, float], limit_Nm: float
+) -> None:
+    """docs/mpc.md, "Braking under saturation": joint 1 brakes at its torque bound."""
+    q0 = [np.pi / 3 + start_offset_rad[0], -np.pi / 3 + start_offset_rad[1]]
+    overrides = {"initial_state.q_rad": q0, "robot.torque_limit_Nm": limit_Nm}
+    passed_m, penetration_m, m = _approach(write_scenario, overrides)
+    assert passed_m <= 5e-3
+    # Into the wall (at P1's x): 0.05 and 0.33 mm measured (0.5 and 3.3 N at first contact).
+    assert penetration_m <= 5e-3
+    assert m["convergence_time_s"] is not None and m["convergence_time_s"] <= 1.0
+    assert m["torque_limit_violation_Nm"] == 0.0
+    assert m["max_commanded_torque_Nm"] >= limit_Nm - 0.6  # the limit does bind
+    # Without the reserve and the torque rows' own penalty (the programme before) it slides
+    # along the wall: 34 mm past P1 at 18 N m, 21 mm and 0.33 N m over the limit from the
+    # offset start.
+    before = {"torque_margin_beyond_first_Nm": 0.0, "torque_slack_penalty_per_Nm": 1e6}
+    key = "controller.params.proposed"
+    passed_before_m, _, _ = _approach(
+        write_scenario, {**overrides, **{f"{key}.{k}": v for k, v in before.items()}}
+    )
+    assert passed_before_m > 15e-3
+
+
 @pytest.mark.parametrize("name", ["proposed", "classical"])
 @pytest.mark.parametrize("fixture", ["paper_scenario", "ur5_scenario"])
 def test_the_qp_size_estimate_is_the_size_of_the_qps(

@@ -219,6 +219,49 @@ def test_soft_qp_relaxes_only_soft_rows() -> None:
         SoftQP(1, np.array([True]), slack_penalty=0.0)
 
 
+def test_soft_qp_penalises_each_row_with_its_own_rho() -> None:
+    # min (u - 3)^2 + rho_a max(0, u) + rho_b max(0, u - 1) (rows u <= 0 and u <= 1, soft).
+    def solve(penalty):
+        qp = SoftQP(1, np.array([True, True]), slack_penalty=penalty)
+        qp.H[:], qp.g[:], qp.G[:] = 2.0, -6.0, 1.0
+        qp.upper[:] = [0.0, 1.0]
+        qp.box_lower[:], qp.box_upper[:] = -10.0, 10.0
+        return qp.solve()
+
+    # One rho = 1 for both rows: 2 (u - 3) + 2 = 0, u = 2, slacks 2 and 1.
+    res = solve(1.0)
+    assert res.u[0] == pytest.approx(2.0, abs=1e-4)
+    np.testing.assert_allclose(res.row_slack, [2.0, 1.0], atol=1e-4)
+    # rho_b = 100: u > 1 costs more than it gains (2 (1 - 3) + 1 + 100 > 0), u < 1 gains less
+    # than it costs (2 (1 - 3) + 1 < 0): u = 1, only the cheap row is violated.
+    res = solve(np.array([1.0, 100.0]))
+    assert res.u[0] == pytest.approx(1.0, abs=1e-4)
+    np.testing.assert_allclose(res.row_slack, [1.0, 0.0], atol=1e-4)
+    with pytest.raises(SolverError, match=r"shape \(2,\)"):
+        SoftQP(1, np.array([True, True]), slack_penalty=np.ones(3))
+    with pytest.raises(SolverError, match="slack_penalty must be > 0"):
+        SoftQP(1, np.array([True, True]), slack_penalty=np.array([1.0, 0.0]))
+    # A hard row's entry is not used (it has no slack).
+    SoftQP(1, np.array([False, True]), slack_penalty=np.array([0.0, 1.0]))
+
+
+def test_torque_slacks_carry_their_own_penalty(two_link_ctx: ControllerContext) -> None:
+    prog = MPCProgramme(slack_penalty=2.0, torque_slack_penalty_per_Nm=50.0)
+    assert prog.family_slack_penalty("torque") == 50.0
+    assert prog.family_slack_penalty("force") == prog.family_slack_penalty("image") == 2.0
+    solver = SQPSolver(two_link_ctx, prog, mode="sqp", deadline_ms=None)
+    stage = make_stage(two_link_ctx, Q_START)
+    # Full acceleration: past the torque limit at the later steps, the image bound and more.
+    ev = solver.evaluate(stage, np.full((5, 2), 5.0))
+    assert (
+        ev.l1_violation["torque"] > 1.0
+        and sum(ev.l1_violation.values()) > ev.l1_violation["torque"]
+    )
+    others = sum(v for f, v in ev.l1_violation.items() if f != "torque")
+    expected = ev.cost + 50.0 * ev.l1_violation["torque"] + 2.0 * others
+    assert ev.merit == pytest.approx(expected, rel=1e-12)
+
+
 def test_soft_qp_hands_proxsuite_unit_rows_and_finite_bounds() -> None:
     # Soft rows not contiguous, an all-zero row (not scaled), infinite and huge bounds.
     rng = np.random.default_rng(3)
