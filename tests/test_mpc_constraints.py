@@ -103,7 +103,7 @@ def test_later_torque_rows_keep_the_extra_margin(setup) -> None:
     rows = next(c for c in stack if c.family == "torque").rows
     np.testing.assert_allclose(rows.upper, np.r_[19.5, 19.5, np.full(10, 18.75)])
     # No room left at the later steps: the key of the extra margin; one step has none.
-    with pytest.raises(ConfigError, match="on top of torque_margin_Nm = 0.5 N m") as info:
+    with pytest.raises(ConfigError, match=r"on top of torque_margin_Nm = 0\.5 N m") as info:
         torque_row_bounds_Nm(np.array([20.0, 1.0]), 0.5, 0.5, 6)
     assert info.value.key == "torque_margin_beyond_first_Nm"
     assert torque_row_bounds_Nm(np.array([20.0, 1.0]), 0.5, 0.5, 1).shape == (1, 2)

@@ -27,7 +27,8 @@ from vampc.model.contact import ContactPlane, Environment
 from vampc.model.features import PointFeatures
 from vampc.model.robot import RobotModel
 
-#: The proposed controller's programme with the torque rows at the limits themselves (m_T = m_T' = 0).
+#: The proposed controller's programme with the torque rows at the limits themselves
+#: (m_T = m_T' = 0).
 PROGRAMME = MPCProgramme(torque_margin_Nm=0.0, torque_margin_beyond_first_Nm=0.0)
 
 
