@@ -162,11 +162,11 @@ def test_fresh_solvers_solve_a_contact_step_bit_for_bit(paper_scenario) -> None:
     controller = build_controller(paper_scenario, "proposed")
     calls = []
     controller.on_step = lambda step: calls.append((step.stage, step.initial_guess))
-    simulate(paper_scenario, controller, duration_s=0.75)
+    simulate(paper_scenario, controller, duration_s=0.8)
     stage, guess = next(
         (stage, guess) for stage, guess in calls if np.any(stage.force_world_N != 0.0)
     )
-    assert 0.70 <= stage.t_s <= 0.75  # the contact begins at 0.702 s
+    assert 0.74 <= stage.t_s <= 0.8  # the contact begins at 0.741 s
     context = controller_context(paper_scenario)
     rng = np.random.default_rng(0)
     solvers, ballast, solutions = [], [], set()
