@@ -9,7 +9,7 @@ Without ``--sweep``: the table of docs/mpc.md, one row per case (start offset fr
 With ``--sweep``: the 84 starts of the reserve's sweep (offsets -0.2 .. 0.3 rad on joint 1 and
 -0.3 .. 0.3 rad on joint 2, limits 18 and 20 N m, starts beyond the wall left out), 1.6 s each,
 and the counts of its table. ``--set controller.params.proposed.torque_margin_beyond_first_Nm=0``
-(JSON values) runs either on a changed scenario. About 10 s without ``--sweep``, 40 s with it.
+(JSON values) runs either on a changed scenario. About 4 s without ``--sweep``, 11 s with it.
 
 Columns: pass beyond P1 = the largest distance of the tip past P1 = (1.5, 0.4) m along the
 approach direction (the start to P1), mm; penetration = the largest ``x - 1.5 m`` (the wall is
