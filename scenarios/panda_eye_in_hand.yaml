@@ -60,8 +60,11 @@ controller:
       # conditioned; q_u = 0.1 (the 7-joint remedy of issue 10) fails here at t = 1.18 s
       # (elastic QP infeasible). Checked also from a start at (0.52, -0.06, 0.28) m and at 15 N.
       # The table is known to about 1 mm: a 2 mm landing band (the default 5 mm costs the
-      # eye-in-hand approach 1.5 s of creeping along the optical axis, 1 mm ~ 1 px here).
-      force_reference: {landing_band_m: 0.002}
+      # eye-in-hand approach 1.5 s of creeping along the optical axis, 1 mm ~ 1 px here). On
+      # this MuJoCo table (mu = 0.3) the defaults press 0.77 N past F_d + delta_f at the first
+      # rise; a 5 mm/s approach and a 0.3 N force margin keep it 0.39 N above F_d (measured).
+      force_reference: {landing_band_m: 0.002, approach_speed_m_s: 0.005}
+      force_margin_N: 0.3
       sqp: {mode: rti}
 
 simulation:

@@ -492,9 +492,21 @@ def _approach(write_scenario, overrides: dict) -> tuple[float, float, dict]:
 def test_the_mpc_stops_at_p1_when_joint_1_saturates_while_braking(
     write_scenario, start_offset_rad: tuple[float, float], limit_Nm: float
 ) -> None:
-    """docs/mpc.md, "Braking under saturation": joint 1 brakes at its torque bound."""
+    """docs/mpc.md, "Braking under saturation": joint 1 brakes at its torque bound.
+
+    With the paper's force path and torque generator, whose reference drives straight at P1 so
+    that the limit binds (the robust path's landing band approaches more gently: the robustness
+    table's "torque limit 18 N m" row covers it).
+    """
     q0 = [np.pi / 3 + start_offset_rad[0], -np.pi / 3 + start_offset_rad[1]]
-    overrides = {"initial_state.q_rad": q0, "robot.torque_limit_Nm": limit_Nm}
+    key = "controller.params.proposed"
+    overrides = {
+        "initial_state.q_rad": q0,
+        "robot.torque_limit_Nm": limit_Nm,
+        f"{key}.force_estimation": None,
+        f"{key}.force_reference": None,
+        f"{key}.disturbance_observer": None,
+    }
     passed_m, penetration_m, m = _approach(write_scenario, overrides)
     assert passed_m <= 5e-3
     # Into the wall (at P1's x): 0.05 and 0.33 mm measured (0.5 and 3.3 N at first contact).
@@ -503,10 +515,9 @@ def test_the_mpc_stops_at_p1_when_joint_1_saturates_while_braking(
     assert m["torque_limit_violation_Nm"] == 0.0
     assert m["max_commanded_torque_Nm"] >= limit_Nm - 0.6  # the limit does bind
     # Without the reserve and the torque rows' own penalty (the programme before) it slides
-    # along the wall: 34 mm past P1 at 18 N m, 21 mm and 0.33 N m over the limit from the
-    # offset start.
+    # along the wall: 34 mm past P1 at
+    # 18 N m, 21 mm and 0.33 N m over the limit from the offset start.
     before = {"torque_margin_beyond_first_Nm": 0.0, "torque_slack_penalty_per_Nm": 1e6}
-    key = "controller.params.proposed"
     passed_before_m, _, _ = _approach(
         write_scenario, {**overrides, **{f"{key}.{k}": v for k, v in before.items()}}
     )

@@ -94,7 +94,7 @@ class ForceReferenceParams:
     approach_speed_m_s: PositiveNum = 0.01
     landing_speed_m_s: PositiveNum = 0.002
     landing_band_m: NonNegativeNum = 0.005
-    landing_time_constant_s: PositiveNum = 0.15
+    landing_time_constant_s: PositiveNum = 0.175
     seek_lead_m: NonNegativeNum = 0.003
     correction_time_constant_s: PositiveNum = 0.3
     correction_gate_speed_m_s: PositiveNum = 0.002
