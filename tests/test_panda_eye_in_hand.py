@@ -64,7 +64,9 @@ def test_full_run_converges_presses_and_keeps_the_bounds(
     assert metrics["image_bound_violation_px"] == 0.0
     assert metrics["force_overshoot_N"] <= DELTA_F_N + OVERSHOOT_TOL_N
     assert metrics["peak_normal_force_N"] == pytest.approx(FORCE_N, abs=DELTA_F_N + 0.01)
-    pressing = (log.t_s > 2.5) & (log.t_s < 3.7)  # before the release ramp
+    # after the force rise (the reference enters the table at 5 mm/s: 10 N ~0.7 s after the
+    # command) and before the release ramp
+    pressing = (log.t_s > 2.8) & (log.t_s < 3.7)
     assert np.abs(log.normal_force_N[pressing] - FORCE_N).max() < 1.0
     # it slid along the line while pressing (the polishing pass)
     y_m = log.position_world[:, 1]
