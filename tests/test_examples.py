@@ -63,7 +63,8 @@ def test_mpc_one_state(time_s: str) -> None:
     forces = re.search(r"predicted F_i \[N\], i = 1 \.\. N_p: \[([^\]]*)\]", out)
     assert forces is not None, out
     predicted_N = [float(f) for f in forces.group(1).split()]
-    if time_s == "2.5":  # pressing 10 N on the wall: the plan holds F_i at F* + delta_f
-        assert all(10.0 < f < 10.5 + 1e-3 for f in predicted_N), predicted_N
+    if time_s == "2.5":  # pressing 10 N on the wall: the plan tracks F_d, under the bound
+        # F* + delta_f - force_margin_N = 10.3 N (docs/mpc.md)
+        assert all(9.0 < f < 10.3 + 1e-3 for f in predicted_N), predicted_N
     else:  # the start, in free space: no command, F_i <= delta_f = 0.5 N
         assert predicted_N[0] == 0.0 and max(predicted_N) <= 0.5 + 1e-3, predicted_N
