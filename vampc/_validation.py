@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from vampc.errors import VampcError
 
-__all__ = ["finite_float", "non_negative_float", "vector3"]
+__all__ = ["finite_float", "fit_and_finite", "non_negative_float", "vector3"]
 
 ErrorFactory = Callable[[str], VampcError]
 
@@ -61,3 +61,14 @@ def vector3(value: npt.ArrayLike, name: str, error: ErrorFactory) -> NDArray[np.
         raise error(f"{name} must be finite, got {arr.tolist()}")
     arr.flags.writeable = False
     return arr
+
+
+def fit_and_finite(shape: tuple[int, ...], *arrays: NDArray[np.float64]) -> bool:
+    """Whether every array has ``shape`` and holds no NaN or inf (the 1 kHz paths' one test).
+
+    One shape test per array and one scalar test for all: a sum of Python floats is NaN or inf
+    if any term is. The callers run their detailed, per-array checks only when this fails.
+    """
+    if any(a.shape != shape for a in arrays):
+        return False
+    return math.isfinite(sum(sum(a.tolist()) for a in arrays))

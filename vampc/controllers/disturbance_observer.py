@@ -53,6 +53,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
+from vampc._validation import fit_and_finite
 from vampc.controllers.base import FloatArray
 from vampc.controllers.torque_generator import TorqueCommand
 from vampc.errors import ControllerError
@@ -199,15 +200,7 @@ class DisturbanceObserver:
         ext = np.asarray(external_torque_Nm, dtype=float)
         shape = (self.n,)
         # 1 kHz path: one shape test and one scalar NaN/inf test; the detailed checks on failure.
-        if (
-            q.shape != shape
-            or dq.shape != shape
-            or tau.shape != shape
-            or ext.shape != shape
-            or not math.isfinite(
-                sum(q.tolist()) + sum(dq.tolist()) + sum(tau.tolist()) + sum(ext.tolist())
-            )
-        ):
+        if not fit_and_finite(shape, q, dq, tau, ext):
             for name, value in (
                 ("q", q),
                 ("dq", dq),

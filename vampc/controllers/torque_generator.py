@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vampc._validation import fit_and_finite
 from vampc.errors import ControllerError
 
 if TYPE_CHECKING:
@@ -100,14 +101,8 @@ class TorqueGenerator:
         dq = np.asarray(dq, dtype=float)
         u = np.asarray(acceleration_rad_s2, dtype=float)
         shape = (self.n,)
-        # This runs at 1 kHz: one shape test and one scalar test for NaN/inf in any input (a
-        # sum of Python floats is NaN or inf if any term is); the detailed checks only on failure.
-        if (
-            q.shape != shape
-            or dq.shape != shape
-            or u.shape != shape
-            or not math.isfinite(sum(q.tolist()) + sum(dq.tolist()) + sum(u.tolist()))
-        ):
+        # This runs at 1 kHz: one shape test and one scalar NaN/inf test; details on failure.
+        if not fit_and_finite(shape, q, dq, u):
             for name, value in (("q", q), ("dq", dq), ("acceleration_rad_s2", u)):
                 self._vector(value, name)
         f: FloatArray | None = None
