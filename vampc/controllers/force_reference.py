@@ -15,7 +15,7 @@ returns to 0. :class:`ForceReference` places the reference by its penetration ``
     ``e_a_dot = (F_d - F) / (k_est T)`` (:func:`correction_step_m`), only in contact. Anti-windup:
     ``e_a`` does not grow while the reference is still ramping or the tool still moves into the
     wall faster than ``correction_gate_speed_m_s`` or lags it by more than ``correction_gate_N``
-    (in force at ``k_est``), and ``|k_est e_a| <= correction_limit_N``.
+    (in force at ``k_est``), and ``abs(k_est e_a) <= correction_limit_N``.
 ``F_d = 0`` (free mode)
     ``pen_target = min(pen_desired, -standoff)`` (:func:`free_mode_penetration_m`): a user who
     commands 0 N wants no contact force, so the reference keeps ``release_standoff_m`` out of
@@ -86,7 +86,7 @@ class ForceReferenceParams:
         correction_gate_N: Nor while the tool is more than this far behind the reference, in
             force at the estimated stiffness, N (> 0): ``k_est (pen_ref - pen_tool) > gate``.
         correction_limit_N: The correction never asks for more than this force beyond the
-            feed-forward, either way, N (> 0): ``|k_est e_a| <= limit`` (anti-windup).
+            feed-forward, either way, N (> 0): ``abs(k_est e_a) <= limit`` (anti-windup).
     """
 
     feedforward: Bool = True

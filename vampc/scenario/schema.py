@@ -877,6 +877,31 @@ def schema_markdown() -> str:
     walk(ScenarioConfig, "")
     mismatch_doc = _MODEL_MISMATCH_DOC.strip("\n").replace("{table}", _mismatch_table())
     lines += mismatch_doc.splitlines()
+    # The robust force path's parameters of `proposed` (issue 8), from their classes. Imported
+    # here only: the schema itself does not depend on the controllers (their parameters are
+    # checked when the controller is built, vampc.controllers.base.parse_params).
+    from vampc.controllers.disturbance_observer import DisturbanceObserverParams
+    from vampc.controllers.force_estimation import ForceEstimationParams
+    from vampc.controllers.force_reference import ForceReferenceParams
+
+    lines += [
+        "",
+        "# Controller parameters of the robust force path",
+        "",
+        "Keys of `controller.params.proposed` (and of `classical`, where its defaults are null)",
+        'beyond the paper (docs/theory.md, "Beyond the paper: the robust force path"); every',
+        'other key of the MPC controllers is in docs/mpc.md, "Parameters". Top level:',
+        "`contact_feedforward_margin_N` (N, 0.5), `feature_offset_time_constant_s` (s, 0.3),",
+        "`force_margin_N` (N, 0.2), `torque_margin_beyond_first_Nm` (N m, 0.75),",
+        "`torque_slack_penalty_per_Nm` (1 per N m, 1e7).",
+        "",
+    ]
+    for cls, prefix in (
+        (ForceEstimationParams, "controller.params.proposed.force_estimation"),
+        (ForceReferenceParams, "controller.params.proposed.force_reference"),
+        (DisturbanceObserverParams, "controller.params.proposed.disturbance_observer"),
+    ):
+        walk(cls, prefix)
     return "\n".join(lines).rstrip() + "\n"
 
 
