@@ -69,6 +69,9 @@ def fit_and_finite(shape: tuple[int, ...], *arrays: NDArray[np.float64]) -> bool
     One shape test per array and one scalar test for all: a sum of Python floats is NaN or inf
     if any term is. The callers run their detailed, per-array checks only when this fails.
     """
-    if any(a.shape != shape for a in arrays):
-        return False
-    return math.isfinite(sum(sum(a.tolist()) for a in arrays))
+    total = 0.0
+    for a in arrays:  # a plain loop: cheaper than generators at 1 kHz
+        if a.shape != shape:
+            return False
+        total += sum(a.tolist())
+    return math.isfinite(total)
