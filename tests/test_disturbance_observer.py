@@ -171,6 +171,25 @@ def test_the_contact_torque_passed_in_is_not_estimated(two_link: RobotModel) -> 
     np.testing.assert_array_equal(with_force.external_torque_Nm(Q_WALL, np.zeros(3)), zero)
 
 
+def test_a_contact_torque_passed_to_compensated_torque_is_its_own(two_link: RobotModel) -> None:
+    """Given J^T F of the call, the observer gives bit for bit what its own Jacobian gives."""
+    given, own = observer(two_link), observer(two_link)
+    rng = np.random.default_rng(3)
+    for k in range(200):
+        q = Q_WALL + 0.01 * rng.standard_normal(2)
+        dq = 0.1 * rng.standard_normal(2)
+        force = np.array([10.0 + rng.standard_normal(), 0.5, 0.0]) if k % 3 else np.zeros(3)
+        command = two_link.gravity_torque(q) + rng.standard_normal(2)
+        jtf = two_link.ee_jacobian(q).T @ force if force.any() else None
+        a = given.compensated_torque(k * DT_S, q, dq, force, command, jtf)
+        b = own.compensated_torque(k * DT_S, q, dq, force, command)
+        assert a.torque_Nm.tobytes() == b.torque_Nm.tobytes()
+    assert given.estimate_Nm.tobytes() == own.estimate_Nm.tobytes()
+    assert np.abs(own.estimate_Nm).max() > 0.1  # the commands' error was estimated
+    with pytest.raises(ControllerError, match=r"contact_torque_Nm must have shape \(2,\)"):
+        given.compensated_torque(1.0, Q_WALL, np.zeros(2), force, command, np.zeros(3))
+
+
 @pytest.mark.parametrize("scale", [0.9, 1.1])
 def test_compensation_removes_the_steady_error_of_a_gravity_error(
     two_link: RobotModel, scale: float
@@ -261,6 +280,10 @@ def test_bad_inputs_name_the_argument(two_link: RobotModel) -> None:
         obs.compensated_torque(0.0, zero, zero, np.zeros(3), np.array([math.nan, 0.0]))
     with pytest.raises(ControllerError, match="force_world_N must be a finite 3-vector"):
         obs.compensated_torque(0.0, zero, zero, np.zeros(2), zero)
+    with pytest.raises(ControllerError, match=r"q must have shape \(2,\)"):
+        obs.compensated_torque(0.0, np.zeros(3), zero, np.zeros(3), zero)
+    with pytest.raises(ControllerError, match="dq must be finite"):
+        obs.compensated_torque(0.0, zero, np.array([math.inf, 0.0]), np.zeros(3), zero)
     with pytest.raises(ControllerError, match=r"torque_limit_Nm must have shape \(2,\) and be > 0"):
         observer(two_link, torque_limit_Nm=np.array([1.0, 0.0]))
 

@@ -431,6 +431,27 @@ def test_torque_generator_is_eq_24_solved_for_t(two_link: RobotModel) -> None:
         TorqueGenerator(two_link, np.full(3, 20.0))
 
 
+def test_torque_generator_reports_its_contact_torque(two_link: RobotModel) -> None:
+    """``contact_torque_Nm`` is J^T F (J by central differences of the tool position)."""
+    gen = TorqueGenerator(two_link, np.full(2, 20.0))
+    q, dq, u = np.array([0.7, -1.0]), np.array([0.3, -0.2]), np.array([1.0, -2.0])
+    f = np.array([10.0, 1.0, 0.0])
+    h = 1e-6
+    jac = np.column_stack(
+        [
+            (two_link.ee_position(q + h * e) - two_link.ee_position(q - h * e)) / (2 * h)
+            for e in np.eye(2)
+        ]
+    )
+    cmd = gen.torque(q, dq, u, f)
+    assert cmd.contact_torque_Nm is not None
+    np.testing.assert_allclose(cmd.contact_torque_Nm, jac.T @ f, rtol=1e-8)
+    free = gen.torque(q, dq, u)
+    np.testing.assert_allclose(cmd.torque_Nm - free.torque_Nm, jac.T @ f, rtol=1e-8)
+    assert free.contact_torque_Nm is None
+    assert gen.torque(q, dq, u, np.zeros(3)).contact_torque_Nm is None
+
+
 def test_torque_generator_reports_and_checks_as_numpy_would(two_link: RobotModel) -> None:
     limit = np.array([20.0, 3.0])
     gen = TorqueGenerator(two_link, limit)

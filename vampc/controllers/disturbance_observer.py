@@ -41,7 +41,8 @@ exp(-K_O k dt))`` exactly, the observer is stable for every ``K_O dt``, and on a
 Euler plant of the model itself ``y_k = 0`` to rounding (no discretisation error: with the true
 model the closed loop is that of the paper's torque generator). Cost: one Pinocchio call per
 update (the RNEA), plus the frame Jacobian for the contact torque in contact
-(:meth:`DisturbanceObserver.compensated_torque`).
+(:meth:`DisturbanceObserver.compensated_torque`; none when the caller passes the torque
+generator's ``J^T F``).
 """
 
 from __future__ import annotations
@@ -211,6 +212,12 @@ class DisturbanceObserver:
         dt = float(dt_s)
         if not (math.isfinite(dt) and dt > 0.0):
             raise ControllerError(f"dt_s must be a finite number > 0, got {dt_s}")
+        return self._advance(q, dq, tau, ext, dt)
+
+    def _advance(
+        self, q: FloatArray, dq: FloatArray, tau: FloatArray, ext: FloatArray, dt: float
+    ) -> FloatArray:
+        """:meth:`_update` without the checks: float64 arrays of shape (n,), ``dt > 0``."""
         q_prev, dq_prev = self._q_prev, self._dq_prev
         if q_prev is not None:
             # y = M_{k-1} (dq_k - dq_{k-1}) / dt + C_{k-1} dq_{k-1} + G_{k-1} - tau - tau_ext: the
@@ -250,6 +257,7 @@ class DisturbanceObserver:
         dq: ArrayLike,
         force_world_N: ArrayLike,
         command_Nm: ArrayLike,
+        contact_torque_Nm: FloatArray | None = None,
     ) -> TorqueCommand:
         """One controller call: update the observer and return ``tau = tau_cmd - r``.
 
@@ -257,8 +265,8 @@ class DisturbanceObserver:
         this object's previous output clipped to ``torque_limit_Nm`` (the actuators' saturation;
         the controller knows its limits, not the plant's), and the contact torque over that
         interval is ``-J^T F_meas`` of the previous call's state and force (the force the torque
-        generator compensated). A call at the time of the last one or earlier restarts the
-        observer (as after :meth:`reset`).
+        generator compensated; this call's is kept for the next). A call at the time of the last
+        one or earlier restarts the observer (as after :meth:`reset`).
 
         Args:
             t_s: Time of the call, s.
@@ -267,6 +275,10 @@ class DisturbanceObserver:
             force_world_N: Measured force on the environment, world, N, shape (3,).
             command_Nm: The torque generator's command ``M u + C dq + G + J^T F_meas``, N m,
                 shape (n,).
+            contact_torque_Nm: ``J(q)^T F`` of this call's ``q`` and ``force_world_N``, N m,
+                float64 array of shape (n,), when the caller has it (the torque generator's
+                :attr:`~vampc.controllers.torque_generator.TorqueCommand.contact_torque_Nm`):
+                it spares the frame Jacobian of :meth:`external_torque_Nm`. None: computed here.
 
         Returns:
             ``tau_cmd - r`` (a new array, not clipped) and whether it passes ``torque_limit_Nm``.
@@ -275,17 +287,22 @@ class DisturbanceObserver:
             ControllerError: On a wrong shape or a non-finite value.
         """
         q = np.asarray(q, dtype=float)
+        dq = np.asarray(dq, dtype=float)
         command = np.asarray(command_Nm, dtype=float)
         force = np.asarray(force_world_N, dtype=float)
         if command.shape != (self.n,) or not math.isfinite(sum(command.tolist())):
             self._check_vector(command, "command_Nm")
         if force.shape != (3,) or not math.isfinite(sum(force.tolist())):
             raise ControllerError(f"force_world_N must be a finite 3-vector, got {force}")
+        if not fit_and_finite((self.n,), q, dq):
+            self._check_vector(q, "q")
+            self._check_vector(dq, "dq")
         dt = t_s - self._t_prev_s
         if not (math.isfinite(dt) and dt > 0.0):  # the first call, or time went back: restart
             self.reset()
             dt = 1.0  # not used by the first update
-        tau = command - self._update(q, dq, self._applied_Nm, self._external_Nm, dt)
+        # The held torques are this object's own (checked when they came in): no checks.
+        tau = command - self._advance(q, dq, self._applied_Nm, self._external_Nm, dt)
         # The saturation report on Python floats (as the torque generator's), the clip only when
         # it is needed (np.minimum/np.maximum: cheaper than np.clip).
         excess = max(map(_excess, tau.tolist(), self._limits))
@@ -293,7 +310,14 @@ class DisturbanceObserver:
             self._applied_Nm = np.minimum(np.maximum(tau, self._neg_limit_Nm), self._limit_Nm)
         else:
             self._applied_Nm = tau.copy()  # the caller may modify what it gets
-        self._external_Nm = self.external_torque_Nm(q, force)
+        if contact_torque_Nm is None:
+            self._external_Nm = self.external_torque_Nm(q, force)
+        elif contact_torque_Nm.shape == (self.n,):
+            self._external_Nm = -contact_torque_Nm  # -J^T F (Eq. 1), a new array
+        else:
+            raise ControllerError(
+                f"contact_torque_Nm must have shape ({self.n},), got {contact_torque_Nm.shape}"
+            )
         self._t_prev_s = t_s
         return TorqueCommand(torque_Nm=tau, saturates=excess > 0.0, max_excess_Nm=excess)
 

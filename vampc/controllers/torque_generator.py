@@ -40,11 +40,15 @@ class TorqueCommand:
         torque_Nm: tau = M u + C dq + G + J^T F_meas, N m, shape (n,) (not clipped).
         saturates: True if some |tau_j| exceeds its limit (the actuator would clip it).
         max_excess_Nm: Largest ``|tau_j| - limit_j`` (<= 0 when within the limits), N m.
+        contact_torque_Nm: The ``J(q)^T F_meas`` term of ``torque_Nm``, N m, shape (n,), or
+            None when the force is None or zero (no Jacobian computed). The disturbance
+            observer takes it as its contact torque (one frame Jacobian per call, not two).
     """
 
     torque_Nm: FloatArray
     saturates: bool
     max_excess_Nm: float
+    contact_torque_Nm: FloatArray | None = None
 
 
 def _excess(tau_Nm: float, limit_Nm: float) -> float:
@@ -116,9 +120,18 @@ class TorqueGenerator:
             if fx == 0.0 and fy == 0.0 and fz == 0.0:
                 f = None  # J^T 0 = 0: skip the Jacobian
         # Eq. 24 solved for T: tau = M u + C dq + G + J^T F_meas (Eq. 1).
-        tau = self.robot.inverse_dynamics_unchecked(q, dq, u, f)
+        tau = self.robot.inverse_dynamics_unchecked(q, dq, u)
+        contact: FloatArray | None = None
+        if f is not None:
+            contact = self.robot.ee_force_torque_unchecked(q, f)
+            tau += contact
         excess = max(map(_excess, tau.tolist(), self._limits))
-        return TorqueCommand(torque_Nm=tau, saturates=excess > 0.0, max_excess_Nm=excess)
+        return TorqueCommand(
+            torque_Nm=tau,
+            saturates=excess > 0.0,
+            max_excess_Nm=excess,
+            contact_torque_Nm=contact,
+        )
 
     def _vector(self, value: ArrayLike, name: str) -> FloatArray:
         arr = np.asarray(value, dtype=np.float64)

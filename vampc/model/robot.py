@@ -782,12 +782,22 @@ class RobotModel:
         Returns:
             ``tau``, Nm, shape ``(n,)`` (a new array).
         """
-        model, data = self.model, self.data
-        tau = pin.rnea(model, data, q, dq, ddq)  # M ddq + C dq + G (a new array)
+        tau = pin.rnea(self.model, self.data, q, dq, ddq)  # M ddq + C dq + G (a new array)
         if f_ee is not None:
-            jac = pin.computeFrameJacobian(model, data, q, self.ee_frame_id, _LWA)[:3]
-            tau += jac.T @ f_ee  # Eq. 1: + J^T f_ee
+            tau += self.ee_force_torque_unchecked(q, f_ee)  # Eq. 1: + J^T f_ee
         return tau
+
+    def ee_force_torque_unchecked(self, q: FloatArray, f_ee: FloatArray) -> FloatArray:
+        """``J(q)^T f_ee``, the joint torque of a force at the end-effector origin (Eq. 1), Nm.
+
+        No argument checks: ``q`` a float64 array of shape ``(n,)``, ``f_ee`` of ``(3,)``
+        (world frame, N). One frame Jacobian (the 1 kHz path of the torque generator).
+
+        Returns:
+            ``J^T f_ee``, Nm, shape ``(n,)`` (a new array).
+        """
+        jac = pin.computeFrameJacobian(self.model, self.data, q, self.ee_frame_id, _LWA)[:3]
+        return jac.T @ f_ee
 
     # ---------------------------------------------------------------- frame kinematics
 
@@ -844,7 +854,10 @@ class RobotModel:
         For the two-link arm: ``(l1 cos q1 + l2 cos(q1+q2), l1 sin q1 + l2 sin(q1+q2), 0)``
         (Eq. 29).
         """
-        return self.frame_placement(q, self.ee_frame_id)[1]
+        # frame_placement without the frame lookup and the rotation's copy (a 1 kHz call).
+        pin.forwardKinematics(self.model, self.data, self._vector(q, "q"))
+        placement = pin.updateFramePlacement(self.model, self.data, self.ee_frame_id)
+        return np.array(placement.translation)
 
     def ee_jacobian(self, q: ArrayLike) -> FloatArray:
         """Linear world-aligned Jacobian ``J(q)`` of the end-effector origin (Eq. 29), ``(3, n)``.

@@ -529,13 +529,14 @@ class MPCController(Controller):
         command = self.torque_generator.torque(obs.q, obs.dq, u0, force)
         if self.disturbance_observer is not None:
             # tau = tau_cmd - r: the observer's estimate of the model's torque error (its model
-            # of the contact is the force the torque generator compensates).
+            # of the contact is the force the torque generator compensates, and its J^T F).
             command = self.disturbance_observer.compensated_torque(
                 obs.t_s,
                 obs.q,
                 obs.dq,
                 self._zero_force if force is None else force,
                 command.torque_Nm,
+                command.contact_torque_Nm,
             )
         info: dict[str, Any] = {
             "mpc_solved": solved,
