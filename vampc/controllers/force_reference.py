@@ -266,10 +266,10 @@ class ForceReference:
         direction = obs.force_direction_world
         force_command = float(obs.force_command_N)
         stiffness = float(contact.stiffness_N_per_m)
-        to_desired = np.asarray(obs.desired_position_world, dtype=float) - position_world
-        desired_penetration = float(contact.penetration_m) + float(direction @ to_desired)
-        previous = self._reference_penetration_m
         tool = float(contact.penetration_m)
+        to_desired = np.asarray(obs.desired_position_world, dtype=float) - position_world
+        desired_penetration = tool + float(direction @ to_desired)
+        previous = self._reference_penetration_m
         last_tool = self._tool_penetration_m
         self._tool_penetration_m = tool
         arriving = (
@@ -301,7 +301,7 @@ class ForceReference:
             self._correction_m = 0.0  # letting go: the next contact starts unwound
             target = free_mode_penetration_m(desired_penetration, p.release_standoff_m)
         if previous is None:  # the first call: the reference starts at the tool
-            previous = min(target, float(contact.penetration_m))
+            previous = min(target, tool)
         speed = p.approach_speed_m_s if force_command > 0.0 else p.landing_speed_m_s
         reference = rate_limited_penetration_m(
             previous, target, speed, dt_s, p.landing_band_m, p.landing_time_constant_s

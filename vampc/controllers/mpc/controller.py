@@ -435,7 +435,6 @@ class MPCController(Controller):
                 rate_Hz=context.plant_rate_Hz,
             )
         )
-        self._estimate: ForceEstimate | None = None
         self.disturbance_observer = (
             DisturbanceObserver(
                 context.robot, p.disturbance_observer, torque_limit_Nm=context.torque_limit_Nm
@@ -463,7 +462,6 @@ class MPCController(Controller):
             self.force_reference.reset()
         if self.force_estimator is not None:
             self.force_estimator.reset()
-        self._estimate = None
         if self.disturbance_observer is not None:
             self.disturbance_observer.reset()
         self.solution: MPCSolution | None = None
@@ -492,18 +490,19 @@ class MPCController(Controller):
                     frame_dt_s,
                     self.params.feature_offset_time_constant_s,
                 )
-        estimate = None
+        estimate: ForceEstimate | None = None
+        position: FloatArray | None = None
         if self.force_estimator is not None:
             # Filter, tare, contact and the wall's estimate (docs/force_estimation.md).
             position = self.context.robot.ee_position(obs.q)
-            estimate = self._estimate = self.force_estimator.update(
+            estimate = self.force_estimator.update(
                 obs.force_world_N,
                 obs.force_valid,
                 position,
                 obs.force_direction_world,
                 self._plant_dt_s,
             )
-        if self.force_reference is not None and estimate is not None:
+        if self.force_reference is not None and estimate is not None and position is not None:
             offset = self.force_reference.update(obs, self._plant_dt_s, estimate, position)
         elif self.admittance is not None:
             offset = self.admittance.update(obs, self._plant_dt_s)
@@ -513,7 +512,7 @@ class MPCController(Controller):
         solve_ms = None
         solved = False
         if self.solution is None or obs.t_s >= self._next_solve_s - _DUE_EPS_S:
-            self._solve(obs, offset)
+            self._solve(obs, offset, estimate, position)
             solve_ms = self.solution.solve_time_ms if self.solution is not None else None
             solved = True
         # The parts of the info that change only when the MPC solves (read-only, shared by the
@@ -565,10 +564,19 @@ class MPCController(Controller):
             info=info,
         )
 
-    def _solve(self, obs: Observation, offset: FloatArray) -> None:
-        """Solve the MPC of docs/mpc.md for this observation."""
+    def _solve(
+        self,
+        obs: Observation,
+        offset: FloatArray,
+        estimate: ForceEstimate | None,
+        position_world: FloatArray | None,
+    ) -> None:
+        """Solve the MPC of docs/mpc.md for this observation.
+
+        ``estimate`` and ``position_world`` (the model's tool position at ``obs.q``) are this
+        call's, from :meth:`step` (None without a force estimator).
+        """
         start = time.perf_counter()
-        estimate = self._estimate
         p: MPCControllerParams = self.params
         ctx = self.context
         t = obs.t_s
@@ -582,7 +590,12 @@ class MPCController(Controller):
             # The frame is older than the joint state: move it to q0 with the feature model.
             s0 = s0 + ctx.features.features(q0) - ctx.features.features(self._q_frame)
         image_d = None if self.force_reference is None else self.force_reference.image_direction
-        if estimate is not None and estimate.in_contact and image_d is not None:
+        if (
+            estimate is not None
+            and estimate.in_contact
+            and image_d is not None
+            and position_world is not None
+        ):
             # In contact the joints, not the camera, say where the tool is along the force
             # direction d: s0's component along the image of d is the desired features' plus
             # the image of the tool's measured offset from p_d along d (pixel noise and
@@ -593,7 +606,7 @@ class MPCController(Controller):
                 image_d,
                 float(
                     np.asarray(obs.force_direction_world, dtype=float)
-                    @ (ctx.robot.ee_position(q0) - np.asarray(obs.desired_position_world))
+                    @ (position_world - np.asarray(obs.desired_position_world))
                 ),
             )
         # s_r,i = s_d(t + i dt) + e_s and F*(t + tau) + delta_f at the grid points and the
