@@ -883,6 +883,8 @@ def schema_markdown() -> str:
     from vampc.controllers.disturbance_observer import DisturbanceObserverParams
     from vampc.controllers.force_estimation import ForceEstimationParams
     from vampc.controllers.force_reference import ForceReferenceParams
+    from vampc.controllers.mpc.controller import MPCControllerParams
+    from vampc.controllers.mpc.problem import MPCProgrammeParams
 
     lines += [
         "",
@@ -891,11 +893,18 @@ def schema_markdown() -> str:
         "Keys of `controller.params.proposed` (and of `classical`, where its defaults are null)",
         'beyond the paper (docs/theory.md, "Beyond the paper: the robust force path"); every',
         'other key of the MPC controllers is in docs/mpc.md, "Parameters". Top level:',
-        "`contact_feedforward_margin_N` (N, 0.5), `feature_offset_time_constant_s` (s, 0.3),",
-        "`force_margin_N` (N, 0.2), `torque_margin_beyond_first_Nm` (N m, 0.75),",
-        "`torque_slack_penalty_per_Nm` (1 per N m, 1e7).",
         "",
+        "| key | default | meaning |",
+        "|---|---|---|",
     ]
+    top_docs = {
+        **_attribute_docs(MPCProgrammeParams.__doc__ or ""),
+        **_attribute_docs(MPCControllerParams.__doc__ or ""),
+    }
+    top_fields = {f.name: f for f in dataclasses.fields(typing.cast(Any, MPCControllerParams))}
+    for name in _ROBUST_FORCE_TOP_LEVEL_KEYS:
+        lines.append(f"| `{name}` | `{_default_of(top_fields[name])!r}` | {top_docs[name]} |")
+    lines.append("")
     for cls, prefix in (
         (ForceEstimationParams, "controller.params.proposed.force_estimation"),
         (ForceReferenceParams, "controller.params.proposed.force_reference"),
@@ -904,6 +913,15 @@ def schema_markdown() -> str:
         walk(cls, prefix)
     return "\n".join(lines).rstrip() + "\n"
 
+
+#: Top-level keys of ``controller.params.proposed`` added by the robust force path (issue 8).
+_ROBUST_FORCE_TOP_LEVEL_KEYS = (
+    "contact_feedforward_margin_N",
+    "feature_offset_time_constant_s",
+    "force_margin_N",
+    "torque_margin_beyond_first_Nm",
+    "torque_slack_penalty_per_Nm",
+)
 
 #: The unit of a ``controller_model`` key, by the end of its name.
 _UNITS = {"_m": "m", "_px": "px", "_rad": "rad", "_scale": "1 (a factor)", "urdf": "a path"}
