@@ -404,6 +404,23 @@ def test_free_space_moves_the_plane_out_ratchet() -> None:
     assert end.stiffness_N_per_m == pytest.approx(3000.0, rel=0.1)
 
 
+@pytest.mark.parametrize("speed_m_s", [0.01, 0.02])
+def test_a_wall_found_past_the_ratchet_is_learnt_without_a_dip(speed_m_s: float) -> None:
+    # The true wall 5 mm deeper than the model, as stiff as the prior: the tool moves the wall
+    # out with it (the ratchet) and meets the real one. The regressors filtered while the wall
+    # moved belong to no fixed wall; kept, they made the estimate dip (in the closed loop of the
+    # robustness table's "wall model 5 mm nearer" row to 60 % of the truth, for tens of ms).
+    truth = ContactPlane((WALL_X + 0.005, 0.0, 0.0), NORMAL, K_PRIOR, DAMPING)
+    for seed in range(3):
+        est = estimator()
+        samples = probe(est, truth, 0.001, speed_m_s=speed_m_s, seed=seed, hold_s=0.3)
+        contact = [e for *_, e in samples if e.in_contact]
+        assert contact
+        k = np.array([e.stiffness_N_per_m for e in contact])
+        assert np.all(np.abs(k / K_PRIOR - 1.0) < 0.05)
+        assert contact[-1].plane_offset_m == pytest.approx(-0.005, abs=5e-5)
+
+
 def test_stiffness_is_clamped_keeping_the_fitted_force() -> None:
     truth = ContactPlane((WALL_X, 0.0, 0.0), NORMAL, 300.0, DAMPING)  # 1/33 of the prior
     est = estimator()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -14,6 +15,8 @@ from vampc.controllers.base import ControllerContext
 from vampc.controllers.force_reference import (
     ForceReference,
     ForceReferenceParams,
+    approach_speed_m_s,
+    arrival_penetration_m,
     correction_step_m,
     force_mode_penetration_m,
     free_mode_penetration_m,
@@ -33,6 +36,7 @@ class Contact:
     in_contact: bool = False
     penetration_m: float = 0.0
     stiffness_N_per_m: float = K_N_PER_M
+    plane_offset_m: float = 0.0
 
 
 @pytest.fixture(scope="module")
@@ -73,6 +77,14 @@ def test_pure_functions_match_their_formulas() -> None:
     far = rate_limited_penetration_m(-0.105, 0.0, 0.01, 1e-3, 5e-3, 0.1)
     assert far == pytest.approx(-0.105 + (0.01 + 0.1 / 0.1) * 1e-3)
     assert rate_limited_penetration_m(0.0, -1.0, 0.01, 1e-3) == -1.0  # letting go: at once
+    # force mode: min(v, F_d / (k T_r)); 10 N at 1e4 N/m in 50 ms: 2 cm/s, 5 N: 1 cm/s
+    assert approach_speed_m_s(0.015, 10.0, 1e4, 0.05) == 0.015
+    assert approach_speed_m_s(0.015, 5.0, 1e4, 0.05) == pytest.approx(0.01)
+    # arrival: the exact first-order step towards a deeper target, a shallower one at once
+    assert arrival_penetration_m(0.0, 1e-3, 1e-3, 0.05) == pytest.approx(
+        1e-3 * (1.0 - math.exp(-0.02))
+    )
+    assert arrival_penetration_m(2e-3, 1e-3, 1e-3, 0.05) == 1e-3
 
 
 def test_free_mode_keeps_the_standoff_and_no_offset_far_from_the_wall(ctx) -> None:
@@ -128,6 +140,46 @@ def test_out_of_contact_the_reference_seeks_the_wall_ahead_of_the_tool(ctx) -> N
     assert ref.reference_penetration_m == pytest.approx(0.003)
     settle(ref, ctx, 10.0, Contact(10.0, True, 1e-3))  # in contact: back to F_d / k
     assert ref.reference_penetration_m == pytest.approx(1e-3)
+
+
+def test_contact_onset_restarts_the_reference_from_the_tool(ctx) -> None:
+    # Seeking a farther wall the reference leads the tool by 3 mm; at contact (the tool 0.2 mm
+    # in) it restarts from the tool, then grows at most at the approach speed and arrives at
+    # F_d / k with the arrival time constant, never past it.
+    ref = make(ctx, seek_lead_m=0.003, approach_speed_m_s=0.015, arrival_time_constant_s=0.05)
+    obs, position = settle(ref, ctx, 10.0, Contact(penetration_m=0.0))
+    assert ref.reference_penetration_m == pytest.approx(0.003)
+    values = []
+    for _ in range(400):
+        ref.update(obs, DT_S, Contact(2.0, True, 0.2e-3), position)
+        values.append(ref.reference_penetration_m)
+    v = np.asarray(values)
+    assert v[0] <= 0.2e-3 + 0.015 * DT_S
+    assert np.all(np.diff(v) <= 0.015 * DT_S + 1e-15)
+    assert np.all(np.diff(v) >= 0.0) and np.all(v <= 10.0 / K_N_PER_M)
+    assert v[-1] == pytest.approx(10.0 / K_N_PER_M, rel=1e-3)
+
+
+def test_a_small_force_is_approached_slowly(ctx) -> None:
+    # 5 N at 1e4 N/m: at most 5 / (1e4 * 0.05) = 1 cm/s, below the 1.5 cm/s approach speed.
+    ref = make(ctx, approach_speed_m_s=0.015, approach_force_rise_time_s=0.05, seek_lead_m=0.0)
+    obs, position = settle(ref, ctx, 0.0, Contact(penetration_m=-0.001))
+    values = []
+    for _ in range(50):
+        ref.update(replace(obs, force_command_N=5.0), DT_S, Contact(penetration_m=-0.001), position)
+        values.append(ref.reference_penetration_m)
+    np.testing.assert_allclose(np.diff(values), 0.01 * DT_S, rtol=1e-9)
+
+
+def test_the_reference_is_a_point_in_the_world(ctx) -> None:
+    # Pressing at F_d / k = 1 mm; the wall estimate moves 2 mm deeper (the tool stays): the
+    # reference stays where it is in the world, 1 mm out of the moved wall, and ramps from there.
+    ref = make(ctx, approach_speed_m_s=0.015)
+    obs, position = settle(ref, ctx, 10.0, Contact(10.0, True, 1e-3))
+    assert ref.reference_penetration_m == pytest.approx(1e-3)
+    moved = Contact(10.0, True, 1e-3 - 0.002, plane_offset_m=-0.002)
+    ref.update(obs, DT_S, moved, position)
+    assert -1e-3 < ref.reference_penetration_m <= -1e-3 + 0.015 * DT_S
 
 
 def test_correction_integrates_in_contact_and_is_limited(ctx) -> None:

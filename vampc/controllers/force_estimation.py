@@ -496,6 +496,10 @@ class ForceEstimator:
                 # No contact felt where the estimated wall says the tool is inside: the wall is
                 # at least as deep as the tool.
                 self._delta = -model_penetration
+                # The tool is now at the estimated wall, not inside it, and every earlier
+                # position was outside: the filtered regressors of the moved wall are 0.
+                self._phi1 = self._phi2 = 0.0
+                self._inside_time_s = 0.0
             penetration = model_penetration + self._delta
 
         if plane is not None:

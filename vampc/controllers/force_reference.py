@@ -23,9 +23,15 @@ returns to 0. :class:`ForceReference` places the reference by its penetration ``
 
 The reference penetration follows the target; its increase is rate-limited
 (:func:`rate_limited_penetration_m`): within ``landing_band_m`` of the estimated wall at
-``approach_speed_m_s`` (force mode) or ``landing_speed_m_s`` (free mode: a soft landing on a wall
-that is closer than modelled), farther away closing in with ``landing_time_constant_s``. Decreases
-(letting go) are immediate. The offset along ``d`` is ``e_p = pen_ref - pen_desired`` (m) and the
+``approach_speed_m_s``, at most ``F_d / (k_est T_r)`` (force mode, :func:`approach_speed_m_s`),
+or ``landing_speed_m_s`` (free mode: a soft landing on a wall that is closer than modelled),
+farther away closing in with ``landing_time_constant_s``; in contact it restarts from the tool at
+contact onset and arrives at a deeper target with ``arrival_time_constant_s``
+(:func:`arrival_penetration_m`). Decreases (letting go) are immediate. The reference is a point
+in the world: when the estimated wall moves (the estimator's ratchet while the tool seeks a
+farther wall, or its least squares) its penetration is re-expressed in the moved wall.
+
+The offset along ``d`` is ``e_p = pen_ref - pen_desired`` (m) and the
 image offset of Eq. 18 ``e_s = J_s J^+ d e_p`` (:func:`~vampc.controllers.admittance.
 translation_image_map`), so ``s_r = s_d + e_s``; ``pen_desired`` is the estimated penetration of
 the desired point ``p_d(t)``. Far from any wall with no force commanded ``e_s = 0`` exactly.
@@ -46,6 +52,8 @@ __all__ = [
     "ContactEstimate",
     "ForceReference",
     "ForceReferenceParams",
+    "approach_speed_m_s",
+    "arrival_penetration_m",
     "correction_step_m",
     "force_mode_penetration_m",
     "free_mode_penetration_m",
@@ -63,8 +71,11 @@ class ForceReferenceParams:
             penetration, as the paper's generator does).
         release_standoff_m: With no force commanded, the reference keeps at least this distance
             out of the estimated wall, m (>= 0).
-        approach_speed_m_s: Largest rate at which the reference penetration grows within
-            ``landing_band_m`` of the estimated wall while a force is commanded, m/s (> 0).
+        approach_speed_m_s: Largest rate at which the reference penetration grows while a
+            force is commanded, m/s (> 0): within ``landing_band_m`` of the estimated wall,
+            beyond it while seeking a farther wall, and in contact from the tool to the target;
+            also at most ``F_d / (k_est approach_force_rise_time_s)``
+            (:func:`approach_speed_m_s`).
         landing_speed_m_s: The same with no force commanded, m/s (> 0): an unexpected wall
             inside the band is met at most at this speed (a tool of effective mass m meeting a
             wall of stiffness k at speed v peaks at about ``v sqrt(k m)``).
@@ -74,9 +85,18 @@ class ForceReferenceParams:
         landing_time_constant_s: Outside the band the reference closes its distance to the
             band with this time constant, s (> 0): ``pen_ref_dot <= v + (dist - band) / T``.
         seek_lead_m: In force mode out of contact (the wall is farther than estimated: the
-            estimator moves its wall with the tool), the reference leads the tool by at least
-            this much, m (>= 0): the MPC's force rows, not the reference, then set the speed at
-            which the tool seeks the wall.
+            estimator moves its wall with the tool), the reference runs on at the approach speed
+            up to this far ahead of the tool, m (>= 0), and the MPC's force model puts the wall
+            at the reference (the tool, which follows it, meets the real wall at the approach
+            speed, not faster).
+        approach_force_rise_time_s: T_r, s (> 0): in force mode the reference moves at most at
+            ``F_d / (k_est T_r)``, the speed at which the force it asks for would rise from 0 to
+            ``F_d`` in ``T_r`` at the estimated stiffness: a tool meeting a wall it has not found
+            yet must stop within about ``F_d / k`` of it, so a small force is approached slowly.
+        arrival_time_constant_s: In contact the reference approaches a deeper target with this
+            time constant, s (> 0) (:func:`arrival_penetration_m`): a ramp that stops dead leaves
+            the tool moving into a stiff wall; contact onset restarts the reference from the
+            tool.
         correction_time_constant_s: Time constant of the correction's integral law, s (> 0):
             ``e_a_dot = e_f / (k_est T)``, so a constant force error decays with ``T`` whatever
             the stiffness (the estimate normalises the gain).
@@ -91,11 +111,13 @@ class ForceReferenceParams:
 
     feedforward: Bool = True
     release_standoff_m: NonNegativeNum = 0.001
-    approach_speed_m_s: PositiveNum = 0.01
-    landing_speed_m_s: PositiveNum = 0.002
+    approach_speed_m_s: PositiveNum = 0.015
+    landing_speed_m_s: PositiveNum = 0.003
     landing_band_m: NonNegativeNum = 0.005
     landing_time_constant_s: PositiveNum = 0.175
     seek_lead_m: NonNegativeNum = 0.003
+    approach_force_rise_time_s: PositiveNum = 0.05
+    arrival_time_constant_s: PositiveNum = 0.05
     correction_time_constant_s: PositiveNum = 0.3
     correction_gate_speed_m_s: PositiveNum = 0.002
     correction_gate_N: PositiveNum = 1.0
@@ -123,6 +145,11 @@ class ContactEstimate(Protocol):
     @property
     def stiffness_N_per_m(self) -> float:
         """Estimated contact stiffness, N/m (> 0)."""
+        ...
+
+    @property
+    def plane_offset_m(self) -> float:
+        """Shift of the estimated wall from the model's along its normal, m (> 0: nearer)."""
         ...
 
 
@@ -193,6 +220,30 @@ def rate_limited_penetration_m(
     return min(target_m, previous_m + speed * dt_s)
 
 
+def approach_speed_m_s(
+    speed_limit_m_s: float, force_command_N: float, stiffness_N_per_m: float, rise_time_s: float
+) -> float:
+    """Speed of the reference in force mode, ``min(v, F_d / (k_est T_r))``, m/s.
+
+    At the estimated stiffness the force asked for would rise from 0 to ``F_d`` in no less than
+    ``T_r``: a small force is approached slowly (the tool meets a wall it has not found yet, and
+    must stop within ``F_d / k`` of it), a large one at ``v``.
+    """
+    return min(speed_limit_m_s, force_command_N / (stiffness_N_per_m * rise_time_s))
+
+
+def arrival_penetration_m(
+    previous_m: float, target_m: float, dt_s: float, time_constant_s: float
+) -> float:
+    """First-order approach to a deeper target, ``target - (target - prev) exp(-dt / T)``, m.
+
+    A shallower target is returned as it is (letting go is immediate).
+    """
+    if target_m <= previous_m:
+        return target_m
+    return target_m - (target_m - previous_m) * math.exp(-dt_s / time_constant_s)
+
+
 class ForceReference:
     """The reference offset e_s of the robust force path (see the module docstring).
 
@@ -217,6 +268,8 @@ class ForceReference:
         self._tool_penetration_m: float | None = None
         self._offset_m = 0.0
         self._image_map_d: FloatArray | None = None
+        self._last_in_contact = False
+        self._plane_offset_m = 0.0
 
     @property
     def offset_m(self) -> float:
@@ -270,7 +323,14 @@ class ForceReference:
         to_desired = np.asarray(obs.desired_position_world, dtype=float) - position_world
         desired_penetration = tool + float(direction @ to_desired)
         previous = self._reference_penetration_m
+        wall_shift = float(contact.plane_offset_m) - self._plane_offset_m
+        self._plane_offset_m = float(contact.plane_offset_m)
+        if previous is not None and wall_shift != 0.0:
+            # The reference is a point in the world: re-expressed in the moved wall.
+            previous += wall_shift
         last_tool = self._tool_penetration_m
+        if last_tool is not None:
+            last_tool += wall_shift
         self._tool_penetration_m = tool
         arriving = (
             last_tool is not None and (tool - last_tool) > p.correction_gate_speed_m_s * dt_s
@@ -302,11 +362,30 @@ class ForceReference:
             target = free_mode_penetration_m(desired_penetration, p.release_standoff_m)
         if previous is None:  # the first call: the reference starts at the tool
             previous = min(target, tool)
-        speed = p.approach_speed_m_s if force_command > 0.0 else p.landing_speed_m_s
+        elif contact.in_contact and not self._last_in_contact:
+            # Contact begins: the reference restarts from the tool (a reference already deep
+            # in the wall would have the MPC drive the tool into it at speed).
+            previous = min(previous, tool)
+        self._last_in_contact = contact.in_contact
+        speed = (
+            approach_speed_m_s(
+                p.approach_speed_m_s, force_command, stiffness, p.approach_force_rise_time_s
+            )
+            if force_command > 0.0
+            else p.landing_speed_m_s
+        )
         reference = rate_limited_penetration_m(
             previous, target, speed, dt_s, p.landing_band_m, p.landing_time_constant_s
         )
+        # Held back by the approach (or landing) speed: the tool is not there yet.
         self._ramping = reference < target
+        if force_command > 0.0 and contact.in_contact:
+            # In contact the reference arrives at its target with the time constant T_a (a
+            # ramp that stops dead leaves the tool moving into a stiff wall).
+            reference = min(
+                reference,
+                arrival_penetration_m(previous, target, dt_s, p.arrival_time_constant_s),
+            )
         self._reference_penetration_m = reference
         offset = reference - desired_penetration
         self._offset_m = offset

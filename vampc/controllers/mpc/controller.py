@@ -564,6 +564,25 @@ class MPCController(Controller):
             info=info,
         )
 
+    def _model_penetration_m(self, obs: Observation, estimate: ForceEstimate) -> float:
+        """phi0 of the MPC's force model: the tool's penetration into the estimated wall, m.
+
+        While a force is commanded and the tool, out of contact, is at the estimated wall (the
+        estimator's ratchet holds it there: the real wall is farther), the wall is put at the
+        force reference instead (``-(pen_ref - pen)``): the reference runs ahead at the approach
+        speed, and a wall at the tool would let the MPC advance only ``F_bound / k`` per stage.
+        """
+        pen = float(estimate.penetration_m)
+        fr = self.force_reference
+        if (
+            fr is not None
+            and not estimate.in_contact
+            and float(obs.force_command_N) > 0.0
+            and pen >= 0.0
+        ):
+            pen -= max(0.0, fr.reference_penetration_m - pen)
+        return pen
+
     def _solve(
         self,
         obs: Observation,
@@ -638,7 +657,7 @@ class MPCController(Controller):
             # The wall's estimate: phi0 from the estimated plane at the measured joints (never
             # from one noisy sample), K the estimated stiffness.
             initial_penetration_m=(
-                float(estimate.penetration_m)
+                self._model_penetration_m(obs, estimate)
                 if estimate is not None and estimate.has_contact_model
                 else None
             ),
