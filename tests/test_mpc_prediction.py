@@ -388,6 +388,29 @@ def test_no_plane_along_the_force_direction_means_no_force_model(two_link: Robot
     assert find_contact_plane(paper_wall(), DIRECTION) is not None
 
 
+def test_plane_follows_the_stage_direction_from_call_to_call(two_link: RobotModel) -> None:
+    """set_stage searches the plane once per direction: a changed d (a plane, none, -0.0 for
+    0.0, back) gives what a fresh predictor gives, bit for bit."""
+    q0, dq0 = near_wall(two_link, -0.002, 0.05)
+    u = np.linspace(-1.0, 1.0, 10)
+    reused = Predictor(two_link, paper_features(two_link), paper_wall(), MPCProgramme())
+    lin = reused.allocate()
+    sideways = np.array([0.0, 1.0, 0.0])
+    signed_zero = np.array([1.0, -0.0, 0.0])
+    for direction in (DIRECTION, sideways, DIRECTION, signed_zero, 2.0 * DIRECTION, DIRECTION):
+        stage = replace(stage_for(reused.features, q0, dq0), force_direction_world=direction)
+        fresh = Predictor(two_link, paper_features(two_link), paper_wall(), MPCProgramme())
+        fresh.set_stage(stage)
+        expected = fresh.linearise(u, fresh.allocate())
+        reused.set_stage(stage)
+        reused.linearise(u, lin)
+        assert lin.has_force_model == expected.has_force_model
+        assert lin.has_force_model == (direction is not sideways)
+        for name in ("phi", "dphi_du", "force_N", "tau", "dtau_du", "substep_phi"):
+            assert np.array_equal(getattr(lin, name), getattr(expected, name)), name
+        assert np.array_equal(np.signbit(lin.dphi_du), np.signbit(expected.dphi_du))
+
+
 @pytest.mark.parametrize("case", ["ur5_eye_to_hand", "ur5_eye_in_hand"])
 def test_predicted_features_equal_point_features(ur5: RobotModel, case: str) -> None:
     """The predictor's batched call of the feature model = PointFeatures state by state."""

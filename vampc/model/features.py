@@ -543,7 +543,7 @@ class PointFeatures:
         p_c, jac_c, vel, acc = cam
         n_states, k, _ = p_c.shape
         p_xy, z = p_c[..., :2], p_c[..., 2:3]  # (S, k, 2), (S, k, 1)
-        if not (z > 0.0).all():
+        if not z.min() > 0.0:  # also for a NaN depth
             check_depths(z.reshape(-1))  # raises, naming the depths
         # Eq. 2: normalised coordinates x = X/Z, y = Y/Z; u = fx x + cx, v = fy y + cy.
         inv_z = 1.0 / z  # (S, k, 1)

@@ -25,6 +25,7 @@ so that a linearisation writes each row once, where the QP reads it.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -325,10 +326,11 @@ class TorqueLimits(MPCConstraint):
     def linearise(self, lin: Linearisation, stage: MPCStage) -> ConstraintRows:
         """Rows from the predicted torques and their exact derivative (Eq. 24)."""
         rows = self.rows
-        rows.value[:] = lin.tau.reshape(-1)
         offset = stage.torque_offset_Nm
-        if offset is not None:  # the applied torque is T + offset
-            rows.value[:] += np.tile(offset, lin.tau.shape[0])
+        if offset is None:
+            rows.value[:] = lin.tau.reshape(-1)
+        else:  # the applied torque is T + offset (held over the horizon: one row per step)
+            np.add(lin.tau, offset, out=rows.value.reshape(lin.tau.shape))
         rows.jacobian[:] = lin.dtau_du.reshape(rows.n_rows, -1)
         return rows
 
@@ -443,7 +445,7 @@ class TerminalFeature(MPCConstraint):
         """The half-space row at the guess."""
         rows = self.rows
         error = lin.s[-1] - stage.reference_features_px[-1]
-        norm = float(np.sqrt(error @ error))
+        norm = math.sqrt(float(error @ error))  # correctly rounded, as np.sqrt
         if norm < _TERMINAL_MIN_NORM_PX:
             rows.value[0] = 0.0
             rows.jacobian[:] = 0.0

@@ -320,6 +320,9 @@ class Predictor:
         self._s0 = np.zeros(self.m)
         self._direction = np.zeros(3)
         self._plane: ContactPlane | None = None
+        # The last direction's (environment, d) and unit d: the plane search runs once per d.
+        self._direction_key: tuple[Environment, bytes] | None = None
+        self._unit_direction = np.zeros(3)
         self._measured_normal_force_N = 0.0
         self._phi0 = -np.inf
         self._given_phi0: float | None = None  # the stage's initial_penetration_m
@@ -421,14 +424,19 @@ class Predictor:
         self._dq0[:] = stage.dq0
         self._s0[:] = stage.features_px
         d = np.asarray(stage.force_direction_world, dtype=np.float64)
-        norm = float(np.sqrt(d @ d))
-        if norm > 1e-12:
-            direction = d / norm
-            self._plane = find_contact_plane(self.environment, direction)
-        else:
-            self._plane = None
+        key = (self.environment, d.tobytes())  # bytes: -0.0 is not 0.0
+        if key != self._direction_key:  # the plane along d, once per direction
+            norm = float(np.sqrt(d @ d))
+            if norm > 1e-12:
+                direction = d / norm
+                self._plane = find_contact_plane(self.environment, direction)
+            else:
+                self._plane = None
+            if self._plane is not None:
+                self._unit_direction = direction
+            self._direction_key = key
         if self._plane is not None:
-            self._direction[:] = direction
+            self._direction[:] = self._unit_direction
             f0 = np.asarray(stage.force_world_N, dtype=np.float64)
             self._measured_normal_force_N = float(f0 @ self._direction)
         else:
@@ -507,8 +515,11 @@ class Predictor:
             if extra:
                 self._store_extra_frames(i)
         # The RNEA derivatives fill the upper triangle of M only: mirror it.
-        li, lj = self._lower_i, self._lower_j
-        mass[:, li, lj] = mass[:, lj, li]
+        if self.n == 2:  # one entry: a slice costs a third of the fancy index
+            mass[:, 1, 0] = mass[:, 0, 1]
+        else:
+            li, lj = self._lower_i, self._lower_j
+            mass[:, li, lj] = mass[:, lj, li]
 
     def _features(self, out: Linearisation) -> None:
         """Features ``s_i = s0 + sigma(q_i) - sigma(q0)`` and ``ds_i/dU = J_s(q_i) S_q,i``.
@@ -572,7 +583,7 @@ class Predictor:
             self._linearise_substeps(u_flat, out)
         n_p = self.horizon_steps
         force = out.force_N[:n_p]
-        contact = np.flatnonzero(force > 0.0)
+        contact = (force > 0.0).nonzero()[0]
         if contact.size == 0:
             return
         jp_d = self._jp_d

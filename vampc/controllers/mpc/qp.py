@@ -440,7 +440,9 @@ class ProxQPSolver:
             self._measure(1e3 * (self.clock() - solve_start), iterations, int(info.iter_ext))
         x = np.array(results.x)
         self._x_previous[:] = x
-        status = _STATUS_NAMES.get(info.status, str(info.status))
+        status = _STATUS_NAMES.get(info.status)
+        if status is None:  # not one of the named ones: ProxSuite's own name
+            status = str(info.status)
         return QPResult(
             x=x,
             z=np.array(results.z[: self.n_in]),
@@ -750,7 +752,7 @@ class SoftQP:
         soft = self._soft_rows
         scaled = self._soft_multipliers
         np.multiply(z[soft], inv_norm[soft], out=scaled)
-        return bool(np.all(np.abs(scaled, out=scaled) <= self.slack_penalty))
+        return bool((np.abs(scaled, out=scaled) <= self.slack_penalty).all())
 
     def _hard_violation(self, u: FloatArray) -> float:
         """Largest violation of the hard rows and of the box by ``u`` (row and box units)."""

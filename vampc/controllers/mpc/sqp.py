@@ -429,7 +429,7 @@ class SQPSolver:
                 deadline_hit=True,
             )
         step = res.u - u
-        self.step_norms = [float(np.max(np.abs(step), initial=0.0))]
+        self.step_norms = [float(np.abs(step).max())]  # n_u >= 1 entries
         return self._linearised_solution(
             lin,
             stage,
