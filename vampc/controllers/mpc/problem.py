@@ -585,6 +585,15 @@ class SQPSettings:
             so the closed loop does not depend on the machine's load and stays reproducible) or
             ``"wall"`` (``time.perf_counter``: what a robot's control period sees; use it on the
             real-time target).
+        linearisation: How each SQP iteration linearises the prediction: ``"pinocchio"`` (the
+            default: one Pinocchio pass per predicted state and batched NumPy,
+            :class:`~vampc.controllers.mpc.prediction.Predictor`) or ``"casadi"`` (one CasADi
+            SX function of the plan evaluated in CasADi's virtual machine,
+            :class:`~vampc.controllers.mpc.casadi_linearisation.CasadiPredictor`; the same model
+            to rounding, about 1e-12 relative). ``"casadi"`` is faster on a two-joint arm (RTI
+            step median 0.24 -> 0.14 ms on two_link_paper) and slower from six joints (UR5 0.38
+            -> 0.85 ms, Panda 0.51 -> 1.65 ms; docs/performance.md, "Lean RTI path"); it needs
+            the robot's URDF file.
     """
 
     mode: Literal["sqp", "rti"] = "rti"
@@ -597,6 +606,7 @@ class SQPSettings:
     qp_max_iterations: PositiveInt = 1000
     deadline_ms: PositiveNum | None = None
     deadline_clock: Literal["thread_cpu", "wall"] = "thread_cpu"
+    linearisation: Literal["pinocchio", "casadi"] = "pinocchio"
 
 
 def check_stage(

@@ -123,7 +123,14 @@ class SQPSolver:
         self.mode: Literal["sqp", "rti"] = self.settings.mode
         self.context = context
         self.programme = programme
-        self.predictor = Predictor(context.robot, context.features, context.environment, programme)
+        predictor_class: type[Predictor] = Predictor
+        if self.settings.linearisation == "casadi":
+            from vampc.controllers.mpc.casadi_linearisation import CasadiPredictor
+
+            predictor_class = CasadiPredictor
+        self.predictor = predictor_class(
+            context.robot, context.features, context.environment, programme
+        )
         p = self.predictor
         self.n, self.m = p.n, p.m
         self.n_u = p.n_u

@@ -1,0 +1,192 @@
+"""The CasADi linearisation equals the Pinocchio/NumPy Predictor's (same model, to rounding)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from paper_case import DIRECTION, Q_P1, Q_START, paper_context, paper_features, paper_wall
+
+from vampc.controllers.mpc.casadi_linearisation import CasadiPredictor
+from vampc.controllers.mpc.prediction import Linearisation, Predictor
+from vampc.controllers.mpc.problem import MPCProgramme, MPCStage, SQPSettings
+from vampc.controllers.mpc.sqp import SQPSolver
+from vampc.errors import CameraError, ConfigError
+from vampc.model.camera import CameraIntrinsics, PinholeCamera
+from vampc.model.contact import Environment
+from vampc.model.features import PointFeatures
+from vampc.model.robot import RobotModel
+
+#: Sub-steps every 20 ms over the whole horizon (as tests/test_mpc_prediction.py).
+SUBSTEP_PROGRAMME = MPCProgramme(force_substeps=5, force_first_interval_times_s=(0.02, 0.04))
+EXACT = ("u_flat", "u_steps", "q", "dq")  # Eq. 23 in NumPy: bit for bit
+ROUNDED = (
+    "s", "ds_du", "ee_position_world", "phi", "dphi_du", "force_N", "tau", "dtau_du",
+    "substep_q", "substep_phi", "substep_dphi_du", "substep_force_N",
+)  # fmt: skip
+
+
+def assert_same_linearisation(got: Linearisation, expected: Linearisation) -> None:
+    """``got`` equals ``expected``: Eq. 23 bit for bit, the rest to 1e-11 of each array's size."""
+    for name in EXACT:
+        np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), err_msg=name)
+    for name in ROUNDED:
+        a, b = getattr(got, name), getattr(expected, name)
+        finite = np.isfinite(b)
+        np.testing.assert_array_equal(np.isfinite(a), finite, err_msg=name)
+        np.testing.assert_array_equal(a[~finite], b[~finite], err_msg=name)  # -inf: no model
+        scale = max(1.0, float(np.max(np.abs(b[finite]), initial=0.0)))
+        np.testing.assert_allclose(a[finite], b[finite], rtol=0.0, atol=1e-11 * scale, err_msg=name)
+    assert got.has_force_model == expected.has_force_model
+    assert got.contact_stiffness_N_per_m == expected.contact_stiffness_N_per_m
+
+
+def near_wall(robot: RobotModel, offset_x_m: float, speed_x_m_s: float):
+    """(q, dq) with the tip ``offset_x_m`` from P1 along x, moving along x at ``speed_x_m_s``."""
+    q = Q_P1.copy()
+    for _ in range(20):  # Newton on the tip position
+        err = np.array([1.5 + offset_x_m, 0.4]) - robot.ee_position(q)[:2]
+        q = q + np.linalg.solve(robot.ee_jacobian(q)[:2], err)
+    dq = np.linalg.solve(robot.ee_jacobian(q)[:2], np.array([speed_x_m_s, 0.0]))
+    return q, dq
+
+
+def paper_stage(features: PointFeatures, q0, dq0, force=(0.0, 0.0, 0.0), n_p=6) -> MPCStage:
+    s0 = features.features(q0) + 0.25
+    return MPCStage(
+        t_s=0.0,
+        q0=np.asarray(q0, dtype=float),
+        dq0=np.asarray(dq0, dtype=float),
+        features_px=s0,
+        force_world_N=np.asarray(force, dtype=float),
+        force_direction_world=DIRECTION,
+        reference_features_px=np.tile(s0, (n_p, 1)),
+        force_upper_N=np.full(n_p, 0.5),
+    )
+
+
+@pytest.fixture(scope="module")
+def pair(two_link: RobotModel) -> tuple[Predictor, CasadiPredictor]:
+    args = (two_link, paper_features(two_link), paper_wall(), SUBSTEP_PROGRAMME)
+    return Predictor(*args), CasadiPredictor(*args)
+
+
+@pytest.mark.parametrize(
+    ("offset_m", "speed_m_s", "force_x_N", "contact"),
+    [
+        (0.0006, 0.02, 6.0, None),  # in contact from the measured force, moving in
+        (-0.002, 0.05, 0.0, None),  # near the wall: phi0 from the model plane, contact ahead
+        (-0.001, 0.03, 0.0, (4e-4, 2.5e4)),  # the controller's phi0 and K
+        (0.0, 0.05, 0.0, (0.0, 1e4)),  # phi0 = 0 exactly: the force's kink at state 0
+    ],
+    ids=["measured_contact", "model_plane", "given_contact", "at_the_kink"],
+)
+def test_casadi_linearisation_equals_the_predictor(
+    pair: tuple[Predictor, CasadiPredictor],
+    two_link: RobotModel,
+    offset_m: float,
+    speed_m_s: float,
+    force_x_N: float,
+    contact: tuple[float, float] | None,
+) -> None:
+    reference, compiled = pair
+    q0, dq0 = near_wall(two_link, offset_m, speed_m_s)
+    stage = paper_stage(reference.features, q0, dq0, force=(force_x_N, 0.1, 0.0))
+    if contact is not None:
+        stage = replace(
+            stage, initial_penetration_m=contact[0], contact_stiffness_N_per_m=contact[1]
+        )
+    u = 0.5 * np.array([0.7, -0.4, 0.3, 0.2, -0.5, 0.6, 0.1, -0.2, 0.4, 0.3])
+    reference.set_stage(stage)
+    expected = reference.linearise(u, reference.allocate())
+    compiled.set_stage(stage)
+    got = compiled.linearise(u, compiled.allocate())
+    assert np.any(expected.force_N[1:] > 0.0), "some predicted states in contact"
+    assert_same_linearisation(got, expected)
+    assert compiled.initial_penetration_m == reference.initial_penetration_m
+    # Into the same buffers again, at another plan: the bound buffers are rewritten.
+    compiled.linearise(-u, got)
+    reference.linearise(-u, expected)
+    assert_same_linearisation(got, expected)
+
+
+def test_casadi_linearisation_without_a_force_model(two_link: RobotModel) -> None:
+    args = (two_link, paper_features(two_link), Environment(()), SUBSTEP_PROGRAMME)
+    reference, compiled = Predictor(*args), CasadiPredictor(*args)
+    stage = paper_stage(reference.features, Q_START, np.array([0.2, -0.1]), force=(5, 0, 0))
+    u = np.linspace(-1.0, 1.0, reference.n_u)
+    for p in (reference, compiled):
+        p.set_stage(stage)
+    got = compiled.linearise(u, compiled.allocate())
+    assert not got.has_force_model and np.all(got.force_N == 0.0)
+    assert_same_linearisation(got, reference.linearise(u, reference.allocate()))
+
+
+def test_casadi_linearisation_of_an_eye_in_hand_ur5(ur5: RobotModel) -> None:
+    """World points seen by a camera on ``tool0`` (the mount's kinematics), a table below."""
+    mount = np.eye(4)
+    mount[:3, 3] = (0.0, 0.03, 0.02)
+    camera = PinholeCamera(
+        CameraIntrinsics(600.0, 600.0, 320.0, 240.0, 640, 480),
+        mount_frame="tool0",
+        transform_camera_to_frame=mount,
+    )
+    points = [[0.5, 0.1, -0.2], [0.45, 0.15, -0.2], [0.55, 0.05, -0.2]]
+    features = PointFeatures(camera, ur5, points, "world")
+    from vampc.model.contact import ContactPlane
+
+    table = Environment((ContactPlane((0.0, 0.0, 0.2), (0.0, 0.0, 1.0), 5e3, 0.1),))
+    programme = MPCProgramme(horizon_steps=3, control_horizon_steps=2)
+    reference = Predictor(ur5, features, table, programme)
+    compiled = CasadiPredictor(ur5, features, table, programme)
+    q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
+    s0 = features.features(q0)
+    stage = MPCStage(
+        0.0, q0, np.full(6, 0.1), s0, np.zeros(3), np.array([0.0, 0.0, -1.0]),
+        np.tile(s0, (3, 1)), np.ones(3), initial_penetration_m=0.3,
+    )  # fmt: skip
+    u = np.random.default_rng(3).uniform(-0.5, 0.5, reference.n_u)
+    for p in (reference, compiled):
+        p.set_stage(stage)
+    got = compiled.linearise(u, compiled.allocate())
+    assert got.has_force_model and np.all(got.force_N > 0.0)
+    assert_same_linearisation(got, reference.linearise(u, reference.allocate()))
+
+
+def test_casadi_linearisation_refuses_a_point_behind_the_camera(two_link: RobotModel) -> None:
+    """A fixed camera 2 m in front of the arm's plane, looking away from it: depth -2 m."""
+    pose = np.eye(4)
+    pose[2, 3] = 2.0
+    camera = PinholeCamera(
+        CameraIntrinsics(1000.0, 1000.0, 0.0, 0.0, 1280, 720), transform_camera_to_world=pose
+    )
+    features = PointFeatures(camera, two_link, np.zeros((1, 3)), "tool")
+    args = (two_link, features, paper_wall(), MPCProgramme())
+    s0 = np.zeros(2)
+    stage = MPCStage(
+        0.0, Q_START, np.zeros(2), s0, np.zeros(3), DIRECTION, np.tile(s0, (6, 1)), np.ones(6)
+    )
+    for p in (Predictor(*args), CasadiPredictor(*args)):
+        p.set_stage(stage)
+        with pytest.raises(CameraError, match="behind the camera") as info:
+            p.linearise(np.zeros(p.n_u), p.allocate())
+        np.testing.assert_allclose(info.value.depths_m, -2.0)
+
+
+def test_solver_with_the_casadi_linearisation(two_link: RobotModel) -> None:
+    ctx = paper_context(two_link)
+    default = SQPSolver(ctx, MPCProgramme())
+    compiled = SQPSolver(ctx, MPCProgramme(), linearisation="casadi")
+    assert isinstance(compiled.predictor, CasadiPredictor)
+    assert type(default.predictor) is Predictor
+    q0, dq0 = near_wall(two_link, -0.003, 0.05)
+    stage = paper_stage(default.predictor.features, q0, dq0)
+    guess = np.full((5, 2), 0.3)
+    a, b = default.solve(stage, guess), compiled.solve(stage, guess)
+    assert a.status == b.status == "rti"
+    np.testing.assert_allclose(b.u, a.u, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(b.torque_pred, a.torque_pred, rtol=0.0, atol=1e-9)
+    with pytest.raises(ConfigError, match="'pinocchio' or 'casadi'") as info:
+        SQPSettings(linearisation="compiled")  # type: ignore[arg-type]
+    assert info.value.key == "linearisation"
