@@ -581,11 +581,6 @@ def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
-# Cyclic index shifts of a 3-vector: (1, 2, 0) and (2, 0, 1) (_cross_columns).
-_NEXT = np.array([1, 2, 0])
-_AFTER_NEXT = np.array([2, 0, 1])
-
-
 def _cross_columns(a: FloatArray, b: FloatArray) -> FloatArray:
     """``a x b_j`` for each column j: a (..., 3), b (..., 3, n) -> (..., 3, n) (broadcasting).
 
@@ -593,6 +588,10 @@ def _cross_columns(a: FloatArray, b: FloatArray) -> FloatArray:
     one 3-vector). Row i is ``a_{i+1} b_{i+2} - a_{i+2} b_{i+1}`` (indices mod 3), the same
     products as the component formula, in two broadcast products (fewer NumPy calls).
     """
-    p = a[..., _NEXT, None] * b[..., _AFTER_NEXT, :]
-    p -= a[..., _AFTER_NEXT, None] * b[..., _NEXT, :]
+    # Components i+1 and i+2 (mod 3) as slices of the vectors extended by their first two
+    # components: two small copies instead of four fancy-indexed ones.
+    a_ext = np.concatenate((a, a[..., :2]), axis=-1)[..., None]
+    b_ext = np.concatenate((b, b[..., :2, :]), axis=-2)
+    p = a_ext[..., 1:4, :] * b_ext[..., 2:5, :]
+    p -= a_ext[..., 2:5, :] * b_ext[..., 1:4, :]
     return p
