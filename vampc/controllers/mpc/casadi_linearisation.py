@@ -1,4 +1,4 @@
-"""The MPC's linearisation as one CasADi function of the plan (a prototype; issue 10, item 3).
+"""The MPC's linearisation as one CasADi function of the plan (issue 10, item 3).
 
 :class:`CasadiPredictor` is a :class:`~vampc.controllers.mpc.prediction.Predictor` whose
 :meth:`~CasadiPredictor.linearise` evaluates every predicted state's features, tool position,
@@ -8,14 +8,14 @@ CasADi SX function, in CasADi's virtual machine (no C compiler), through a
 The model is the one of the IPOPT reference (:mod:`vampc.controllers.mpc.casadi_model`, adam
 on the same URDF); the derivatives are CasADi's automatic differentiation of it. The states
 ``q``, ``dq`` (Eq. 23) are NumPy's, bit for bit those of :class:`Predictor`; the rest agree with
-it to rounding (about 1e-13 relative; ``tests/test_mpc_casadi_linearisation.py``).
+it to rounding (1e-15 to 1e-12 relative; ``tests/test_mpc_casadi_linearisation.py``).
 
 The controller uses it with ``sqp: {linearisation: casadi}``
 (:class:`~vampc.controllers.mpc.problem.SQPSettings`; the default is ``pinocchio``): measured
 on the development machine (docs/performance.md, "Lean RTI path") it is about three times faster
-than the Pinocchio/NumPy linearisation on the two-link arm and three to five times slower on the
-6-7 joint arms (the virtual machine's cost grows with the size of adam's expressions: about 7 k
-instructions for the two-link programme, 165 k for the UR5's, 340 k for the Panda's).
+than the Pinocchio/NumPy linearisation on the two-link arm and 2.5 to 4.5 times slower on the
+6-7 joint arms (the virtual machine's cost grows with the size of adam's expressions: about 5 k
+instructions for the two-link programme, 141 k for the UR5's, 289 k for the Panda's).
 
 Function layout: CasADi stores a dense (r, c) output column by column, which is the C-order
 layout of a NumPy (c, r) array; each output is therefore built as the transpose of its
@@ -27,7 +27,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from vampc.controllers.mpc.casadi_model import CasadiPointFeatures, CasadiRobotModel
@@ -234,15 +233,7 @@ class CasadiPredictor(Predictor):
             self._phi0_in[0] = 0.0
             self._stiffness_in[0] = 0.0
         else:
-            if self._given_phi0 is not None:
-                self._phi0 = self._given_phi0
-            elif self._measured_normal_force_N > 0.0:
-                self._phi0 = self._measured_normal_force_N / self._stiffness
-            else:
-                model, data = self._model, self._data
-                pin.forwardKinematics(model, data, self._q0)
-                position = pin.updateFramePlacement(model, data, self._ee_fid).translation
-                self._phi0 = plane.penetration_m(position)
+            self._phi0 = self._stage_penetration(plane, None)
             self._direction_in[:] = self._direction
             self._phi0_in[0] = self._phi0
             self._stiffness_in[0] = self._stiffness

@@ -566,12 +566,7 @@ class Predictor:
         ee_pos = out.ee_position_world
         d = self._direction
         k = self._stiffness
-        if self._given_phi0 is not None:
-            self._phi0 = self._given_phi0
-        elif self._measured_normal_force_N > 0.0:
-            self._phi0 = self._measured_normal_force_N / k
-        else:
-            self._phi0 = plane.penetration_m(ee_pos[0])
+        self._phi0 = self._stage_penetration(plane, ee_pos[0])
         np.matmul(d, self._ee_jac[:, :3, :], out=self._jp_d)
         np.matmul(ee_pos, d, out=out.phi)
         out.phi += self._phi0 - out.phi[0]
@@ -600,6 +595,19 @@ class Predictor:
         # ... + J^T (df/dq), df/dq = K d d^T J, for all of them at once.
         jp_c = jp_d[contact]
         dtau_dq[contact] += k * (jp_c[:, :, None] * jp_c[:, None, :])
+
+    def _stage_penetration(self, plane: ContactPlane, tool_position: FloatArray | None) -> float:
+        """phi0 of the stage (:meth:`set_stage`), m: the stage's, else ``F0 . d / K`` in contact,
+        else the plane's penetration at ``tool_position`` = p(q0) (None: computed here)."""
+        if self._given_phi0 is not None:
+            return self._given_phi0
+        if self._measured_normal_force_N > 0.0:
+            return self._measured_normal_force_N / self._stiffness
+        if tool_position is None:
+            model, data = self._model, self._data
+            pin.forwardKinematics(model, data, self._q0)
+            tool_position = pin.updateFramePlacement(model, data, self._ee_fid).translation
+        return plane.penetration_m(tool_position)
 
     def _torque_jacobian(self, out: Linearisation) -> None:
         """``dtau_i/dU = dtau/dq S_q,i + dtau/ddq S_dq,i + M(q_i) E_i`` (Eq. 24 differentiated)."""

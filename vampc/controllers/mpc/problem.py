@@ -591,8 +591,8 @@ class SQPSettings:
             SX function of the plan evaluated in CasADi's virtual machine,
             :class:`~vampc.controllers.mpc.casadi_linearisation.CasadiPredictor`; the same model
             to rounding, about 1e-12 relative). ``"casadi"`` is faster on a two-joint arm (RTI
-            step median 0.24 -> 0.14 ms on two_link_paper) and slower from six joints (UR5 0.38
-            -> 0.85 ms, Panda 0.51 -> 1.65 ms; docs/performance.md, "Lean RTI path"); it needs
+            step median 0.24 -> 0.15 ms on two_link_paper) and slower from six joints (UR5 0.41
+            -> 0.80 ms, Panda 0.56 -> 1.52 ms; docs/performance.md, "Lean RTI path"); it needs
             the robot's URDF file.
     """
 
