@@ -320,6 +320,9 @@ class Predictor:
         self._s0 = np.zeros(self.m)
         self._direction = np.zeros(3)
         self._plane: ContactPlane | None = None
+        # The last direction's (environment, d) and unit d: the plane search runs once per d.
+        self._direction_key: tuple[Environment, bytes] | None = None
+        self._unit_direction = np.zeros(3)
         self._measured_normal_force_N = 0.0
         self._phi0 = -np.inf
         self._given_phi0: float | None = None  # the stage's initial_penetration_m
@@ -421,14 +424,19 @@ class Predictor:
         self._dq0[:] = stage.dq0
         self._s0[:] = stage.features_px
         d = np.asarray(stage.force_direction_world, dtype=np.float64)
-        norm = float(np.sqrt(d @ d))
-        if norm > 1e-12:
-            direction = d / norm
-            self._plane = find_contact_plane(self.environment, direction)
-        else:
-            self._plane = None
+        key = (self.environment, d.tobytes())  # bytes: -0.0 is not 0.0
+        if key != self._direction_key:  # the plane along d, once per direction
+            norm = float(np.sqrt(d @ d))
+            if norm > 1e-12:
+                direction = d / norm
+                self._plane = find_contact_plane(self.environment, direction)
+            else:
+                self._plane = None
+            if self._plane is not None:
+                self._unit_direction = direction
+            self._direction_key = key
         if self._plane is not None:
-            self._direction[:] = direction
+            self._direction[:] = self._unit_direction
             f0 = np.asarray(stage.force_world_N, dtype=np.float64)
             self._measured_normal_force_N = float(f0 @ self._direction)
         else:
@@ -507,8 +515,11 @@ class Predictor:
             if extra:
                 self._store_extra_frames(i)
         # The RNEA derivatives fill the upper triangle of M only: mirror it.
-        li, lj = self._lower_i, self._lower_j
-        mass[:, li, lj] = mass[:, lj, li]
+        if self.n == 2:  # one entry: a slice costs a third of the fancy index
+            mass[:, 1, 0] = mass[:, 0, 1]
+        else:
+            li, lj = self._lower_i, self._lower_j
+            mass[:, li, lj] = mass[:, lj, li]
 
     def _features(self, out: Linearisation) -> None:
         """Features ``s_i = s0 + sigma(q_i) - sigma(q0)`` and ``ds_i/dU = J_s(q_i) S_q,i``.
@@ -555,12 +566,7 @@ class Predictor:
         ee_pos = out.ee_position_world
         d = self._direction
         k = self._stiffness
-        if self._given_phi0 is not None:
-            self._phi0 = self._given_phi0
-        elif self._measured_normal_force_N > 0.0:
-            self._phi0 = self._measured_normal_force_N / k
-        else:
-            self._phi0 = plane.penetration_m(ee_pos[0])
+        self._phi0 = self._stage_penetration(plane, ee_pos[0])
         np.matmul(d, self._ee_jac[:, :3, :], out=self._jp_d)
         np.matmul(ee_pos, d, out=out.phi)
         out.phi += self._phi0 - out.phi[0]
@@ -572,7 +578,7 @@ class Predictor:
             self._linearise_substeps(u_flat, out)
         n_p = self.horizon_steps
         force = out.force_N[:n_p]
-        contact = np.flatnonzero(force > 0.0)
+        contact = (force > 0.0).nonzero()[0]
         if contact.size == 0:
             return
         jp_d = self._jp_d
@@ -589,6 +595,19 @@ class Predictor:
         # ... + J^T (df/dq), df/dq = K d d^T J, for all of them at once.
         jp_c = jp_d[contact]
         dtau_dq[contact] += k * (jp_c[:, :, None] * jp_c[:, None, :])
+
+    def _stage_penetration(self, plane: ContactPlane, tool_position: FloatArray | None) -> float:
+        """phi0 of the stage (:meth:`set_stage`), m: the stage's, else ``F0 . d / K`` in contact,
+        else the plane's penetration at ``tool_position`` = p(q0) (None: computed here)."""
+        if self._given_phi0 is not None:
+            return self._given_phi0
+        if self._measured_normal_force_N > 0.0:
+            return self._measured_normal_force_N / self._stiffness
+        if tool_position is None:
+            model, data = self._model, self._data
+            pin.forwardKinematics(model, data, self._q0)
+            tool_position = pin.updateFramePlacement(model, data, self._ee_fid).translation
+        return plane.penetration_m(tool_position)
 
     def _torque_jacobian(self, out: Linearisation) -> None:
         """``dtau_i/dU = dtau/dq S_q,i + dtau/ddq S_dq,i + M(q_i) E_i`` (Eq. 24 differentiated)."""

@@ -123,7 +123,14 @@ class SQPSolver:
         self.mode: Literal["sqp", "rti"] = self.settings.mode
         self.context = context
         self.programme = programme
-        self.predictor = Predictor(context.robot, context.features, context.environment, programme)
+        predictor_class: type[Predictor] = Predictor
+        if self.settings.linearisation == "casadi":
+            from vampc.controllers.mpc.casadi_linearisation import CasadiPredictor
+
+            predictor_class = CasadiPredictor
+        self.predictor = predictor_class(
+            context.robot, context.features, context.environment, programme
+        )
         p = self.predictor
         self.n, self.m = p.n, p.m
         self.n_u = p.n_u
@@ -429,7 +436,7 @@ class SQPSolver:
                 deadline_hit=True,
             )
         step = res.u - u
-        self.step_norms = [float(np.max(np.abs(step), initial=0.0))]
+        self.step_norms = [float(np.abs(step).max())]  # n_u >= 1 entries
         return self._linearised_solution(
             lin,
             stage,
