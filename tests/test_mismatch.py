@@ -194,6 +194,14 @@ def test_ipopt_refuses_a_robot_with_scaled_links(tmp_path: Path) -> None:
         build_controller(sc, "proposed", {"solver": "ipopt"})
 
 
+def test_the_casadi_linearisation_refuses_a_robot_with_scaled_links(tmp_path: Path) -> None:
+    # adam rebuilds the robot from the URDF: it would silently drop the controller's masses.
+    sc = load({"robot": {"link_mass_scale": 1.1}}, tmp_path)
+    with pytest.raises(ControllerError, match=r"sqp\.linearisation 'casadi' rebuilds the robot"):
+        build_controller(sc, "proposed", {"sqp": {"linearisation": "casadi"}})
+    build_controller(load(None, tmp_path), "proposed", {"sqp": {"linearisation": "casadi"}})
+
+
 # --------------------------------------------------------------------------------------------------
 # The camera
 # --------------------------------------------------------------------------------------------------

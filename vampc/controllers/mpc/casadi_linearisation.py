@@ -29,7 +29,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vampc.controllers.mpc.casadi_model import CasadiPointFeatures, CasadiRobotModel
+from vampc.controllers.mpc.casadi_model import (
+    CasadiPointFeatures,
+    CasadiRobotModel,
+    check_same_inertias,
+)
 from vampc.controllers.mpc.prediction import Linearisation, Predictor, predict_states
 from vampc.errors import ControllerError
 from vampc.model.camera import check_depths
@@ -63,6 +67,7 @@ class CasadiPredictor(Predictor):
     Raises:
         ControllerError: As :class:`Predictor`.
         RobotModelError: If the robot was not built from a URDF file (adam needs it).
+        ControllerError: If the robot's inertias differ from its URDF's (scaled links).
     """
 
     def __init__(
@@ -76,6 +81,7 @@ class CasadiPredictor(Predictor):
         import casadi as cs
 
         casadi_robot = CasadiRobotModel.from_robot_model(robot)
+        check_same_inertias(robot, casadi_robot, "sqp.linearisation 'casadi'")
         casadi_features = CasadiPointFeatures.from_point_features(features, casadi_robot)
         self.function = self._build(cs, casadi_robot, casadi_features)
         self._u_in = np.zeros(self.n_u)

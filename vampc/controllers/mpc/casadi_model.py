@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from vampc.errors import CameraError, RobotModelError
+from vampc.errors import CameraError, ControllerError, RobotModelError
 
 if TYPE_CHECKING:
     import casadi as cs
@@ -46,7 +46,7 @@ if TYPE_CHECKING:
     from vampc.model.features import PointFeatures
     from vampc.model.robot import RobotModel
 
-__all__ = ["WORLD_FRAME", "CasadiPointFeatures", "CasadiRobotModel"]
+__all__ = ["WORLD_FRAME", "CasadiPointFeatures", "CasadiRobotModel", "check_same_inertias"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -570,4 +570,40 @@ class CasadiPointFeatures:
             transform_camera_to_world=None if eye_in_hand else camera.transform_camera_to_world(),
             mount_frame=name(camera.mount_frame) if eye_in_hand else None,  # type: ignore[arg-type]
             transform_camera_to_frame=camera.transform_camera_to_frame if eye_in_hand else None,
+        )
+
+
+def check_same_inertias(robot: RobotModel, robot_cs: CasadiRobotModel, user: str) -> None:
+    """The CasADi model (rebuilt from the URDF) has the robot's mass matrix and gravity torque.
+
+    A robot whose link inertias were scaled in Pinocchio (the scenario's
+    ``controller_model.robot.link_mass_scale`` / ``link_inertia_scale``) differs from its URDF;
+    a CasADi model of it would use the URDF's inertias, not the controller's model.
+
+    Args:
+        robot: The controller's robot model.
+        robot_cs: Its CasADi model, rebuilt from the URDF.
+        user: Who rebuilds it, for the message (e.g. ``"solver 'ipopt'"``).
+
+    Raises:
+        ControllerError: If M(q) or G(q) differ at a joint configuration inside the limits.
+    """
+    limits = robot.limits
+    lower = np.where(np.isfinite(limits.position_lower_rad), limits.position_lower_rad, -1.0)
+    upper = np.where(np.isfinite(limits.position_upper_rad), limits.position_upper_rad, 1.0)
+    q = lower + 0.37 * (upper - lower)
+    mass = robot.mass_matrix(q)
+    gravity = robot.gravity_torque(q)
+    mass_cs = np.asarray(robot_cs.mass_matrix(q), dtype=np.float64)
+    gravity_cs = np.asarray(robot_cs.gravity_torque(q), dtype=np.float64).reshape(-1)
+    scale = 1.0 + float(np.abs(mass).max()) + float(np.abs(gravity).max())
+    if not (
+        np.allclose(mass_cs, mass, rtol=1e-6, atol=1e-9 * scale)
+        and np.allclose(gravity_cs, gravity, rtol=1e-6, atol=1e-9 * scale)
+    ):
+        raise ControllerError(
+            f"{user} rebuilds the robot from its URDF, whose inertias differ from the "
+            "controller's model (scaled link masses or inertias, controller_model.robot): use "
+            "the default (proxsuite, pinocchio linearisation), or give the scaled robot as "
+            "controller_model.robot.urdf"
         )

@@ -58,8 +58,6 @@ from vampc.errors import ControllerError, SolverError
 
 if TYPE_CHECKING:
     from vampc.controllers.base import ControllerContext
-    from vampc.controllers.mpc.casadi_model import CasadiRobotModel
-    from vampc.model.robot import RobotModel
 
 __all__ = ["IPOPT_STATUS", "IpoptSolver"]
 
@@ -134,7 +132,11 @@ class IpoptSolver:
     ) -> None:
         import casadi as cs
 
-        from vampc.controllers.mpc.casadi_model import CasadiPointFeatures, CasadiRobotModel
+        from vampc.controllers.mpc.casadi_model import (
+            CasadiPointFeatures,
+            CasadiRobotModel,
+            check_same_inertias,
+        )
 
         self.context = context
         self.programme = programme
@@ -180,7 +182,7 @@ class IpoptSolver:
 
         try:
             self._robot_cs = CasadiRobotModel.from_robot_model(robot)
-            _check_same_inertias(robot, self._robot_cs)
+            check_same_inertias(robot, self._robot_cs, "solver 'ipopt'")
             self._features_cs = CasadiPointFeatures.from_point_features(
                 context.features, self._robot_cs
             )
@@ -597,33 +599,3 @@ class IpoptSolver:
             lbg[self._torque_g_rows] -= shift
             ubg[self._torque_g_rows] -= shift
         return p, lbg, ubg
-
-
-def _check_same_inertias(robot: RobotModel, robot_cs: CasadiRobotModel) -> None:
-    """The CasADi model (rebuilt from the URDF) has the robot's mass matrix and gravity torque.
-
-    A robot whose link inertias were scaled in Pinocchio (the scenario's
-    ``controller_model.robot.link_mass_scale`` / ``link_inertia_scale``) differs from its URDF;
-    IPOPT would then solve with the URDF's inertias, not the controller's model.
-
-    Raises:
-        ControllerError: If M(q) or G(q) differ at a joint configuration inside the limits.
-    """
-    limits = robot.limits
-    lower = np.where(np.isfinite(limits.position_lower_rad), limits.position_lower_rad, -1.0)
-    upper = np.where(np.isfinite(limits.position_upper_rad), limits.position_upper_rad, 1.0)
-    q = lower + 0.37 * (upper - lower)
-    mass = robot.mass_matrix(q)
-    gravity = robot.gravity_torque(q)
-    mass_cs = np.asarray(robot_cs.mass_matrix(q), dtype=np.float64)
-    gravity_cs = np.asarray(robot_cs.gravity_torque(q), dtype=np.float64).reshape(-1)
-    scale = 1.0 + float(np.abs(mass).max()) + float(np.abs(gravity).max())
-    if not (
-        np.allclose(mass_cs, mass, rtol=1e-6, atol=1e-9 * scale)
-        and np.allclose(gravity_cs, gravity, rtol=1e-6, atol=1e-9 * scale)
-    ):
-        raise ControllerError(
-            "solver 'ipopt' rebuilds the robot from its URDF, whose inertias differ from the "
-            "controller's model (scaled link masses or inertias, controller_model.robot): use "
-            "solver 'proxsuite', or give the scaled robot as controller_model.robot.urdf"
-        )
