@@ -11,11 +11,12 @@ from paper_case import DIRECTION, Q_P1, Q_START, paper_context, paper_features, 
 from vampc.controllers.mpc.casadi_linearisation import CasadiPredictor
 from vampc.controllers.mpc.prediction import Linearisation, Predictor
 from vampc.controllers.mpc.problem import MPCProgramme, MPCStage, SQPSettings
-from vampc.controllers.mpc.sqp import SQPSolver
+from vampc.controllers.mpc.sqp import SQPSolver, resolve_linearisation
 from vampc.errors import CameraError, ConfigError
 from vampc.model.camera import CameraIntrinsics, PinholeCamera
 from vampc.model.contact import Environment
 from vampc.model.features import PointFeatures
+from vampc.model.mismatch import scaled_link_inertias
 from vampc.model.robot import RobotModel
 
 #: Sub-steps every 20 ms over the whole horizon (as tests/test_mpc_prediction.py).
@@ -176,10 +177,12 @@ def test_casadi_linearisation_refuses_a_point_behind_the_camera(two_link: RobotM
 
 def test_solver_with_the_casadi_linearisation(two_link: RobotModel) -> None:
     ctx = paper_context(two_link)
-    default = SQPSolver(ctx, MPCProgramme())
+    default = SQPSolver(ctx, MPCProgramme(), linearisation="pinocchio")
     compiled = SQPSolver(ctx, MPCProgramme(), linearisation="casadi")
     assert isinstance(compiled.predictor, CasadiPredictor)
     assert type(default.predictor) is Predictor
+    # auto: the CasADi linearisation on a two-joint robot with its URDF's inertias
+    assert SQPSolver(ctx, MPCProgramme()).linearisation == "casadi"
     q0, dq0 = near_wall(two_link, -0.003, 0.05)
     stage = paper_stage(default.predictor.features, q0, dq0)
     guess = np.full((5, 2), 0.3)
@@ -187,6 +190,19 @@ def test_solver_with_the_casadi_linearisation(two_link: RobotModel) -> None:
     assert a.status == b.status == "rti"
     np.testing.assert_allclose(b.u, a.u, rtol=0.0, atol=1e-9)
     np.testing.assert_allclose(b.torque_pred, a.torque_pred, rtol=0.0, atol=1e-9)
-    with pytest.raises(ConfigError, match="'pinocchio' or 'casadi'") as info:
+    with pytest.raises(ConfigError, match="'auto', 'pinocchio' or 'casadi'") as info:
         SQPSettings(linearisation="compiled")  # type: ignore[arg-type]
     assert info.value.key == "linearisation"
+
+
+def test_auto_picks_casadi_only_where_it_is_faster_and_exact(
+    two_link: RobotModel, ur5: RobotModel
+) -> None:
+    # Two joints from a URDF with its own inertias: CasADi; six joints: Pinocchio; scaled links
+    # (the URDF's inertias are not the model's): Pinocchio, where "casadi" itself refuses.
+    assert resolve_linearisation("auto", two_link) == "casadi"
+    assert resolve_linearisation("auto", ur5) == "pinocchio"
+    scaled = scaled_link_inertias(two_link, 1.1, 1.1)
+    assert resolve_linearisation("auto", scaled) == "pinocchio"
+    assert resolve_linearisation("pinocchio", two_link) == "pinocchio"
+    assert resolve_linearisation("casadi", ur5) == "casadi"

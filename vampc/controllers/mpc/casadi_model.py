@@ -46,7 +46,13 @@ if TYPE_CHECKING:
     from vampc.model.features import PointFeatures
     from vampc.model.robot import RobotModel
 
-__all__ = ["WORLD_FRAME", "CasadiPointFeatures", "CasadiRobotModel", "check_same_inertias"]
+__all__ = [
+    "WORLD_FRAME",
+    "CasadiPointFeatures",
+    "CasadiRobotModel",
+    "check_same_inertias",
+    "same_inertias",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -573,20 +579,13 @@ class CasadiPointFeatures:
         )
 
 
-def check_same_inertias(robot: RobotModel, robot_cs: CasadiRobotModel, user: str) -> None:
-    """The CasADi model (rebuilt from the URDF) has the robot's mass matrix and gravity torque.
+def same_inertias(robot: RobotModel, robot_cs: CasadiRobotModel) -> bool:
+    """Whether the CasADi model (rebuilt from the URDF) has the robot's M(q) and G(q).
 
     A robot whose link inertias were scaled in Pinocchio (the scenario's
     ``controller_model.robot.link_mass_scale`` / ``link_inertia_scale``) differs from its URDF;
-    a CasADi model of it would use the URDF's inertias, not the controller's model.
-
-    Args:
-        robot: The controller's robot model.
-        robot_cs: Its CasADi model, rebuilt from the URDF.
-        user: Who rebuilds it, for the message (e.g. ``"solver 'ipopt'"``).
-
-    Raises:
-        ControllerError: If M(q) or G(q) differ at a joint configuration inside the limits.
+    a CasADi model of it would use the URDF's inertias, not the controller's model. Checked at
+    one joint configuration inside the limits (37 % of the way from the lower ones).
     """
     limits = robot.limits
     lower = np.where(np.isfinite(limits.position_lower_rad), limits.position_lower_rad, -1.0)
@@ -597,10 +596,24 @@ def check_same_inertias(robot: RobotModel, robot_cs: CasadiRobotModel, user: str
     mass_cs = np.asarray(robot_cs.mass_matrix(q), dtype=np.float64)
     gravity_cs = np.asarray(robot_cs.gravity_torque(q), dtype=np.float64).reshape(-1)
     scale = 1.0 + float(np.abs(mass).max()) + float(np.abs(gravity).max())
-    if not (
+    return bool(
         np.allclose(mass_cs, mass, rtol=1e-6, atol=1e-9 * scale)
         and np.allclose(gravity_cs, gravity, rtol=1e-6, atol=1e-9 * scale)
-    ):
+    )
+
+
+def check_same_inertias(robot: RobotModel, robot_cs: CasadiRobotModel, user: str) -> None:
+    """Refuse a CasADi model whose inertias are not the robot's (:func:`same_inertias`).
+
+    Args:
+        robot: The controller's robot model.
+        robot_cs: Its CasADi model, rebuilt from the URDF.
+        user: Who rebuilds it, for the message (e.g. ``"solver 'ipopt'"``).
+
+    Raises:
+        ControllerError: If M(q) or G(q) differ.
+    """
+    if not same_inertias(robot, robot_cs):
         raise ControllerError(
             f"{user} rebuilds the robot from its URDF, whose inertias differ from the "
             "controller's model (scaled link masses or inertias, controller_model.robot): use "

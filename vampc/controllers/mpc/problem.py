@@ -48,6 +48,7 @@ if TYPE_CHECKING:
     from vampc.controllers.base import ControllerContext
 
 __all__ = [
+    "AUTO_CASADI_MAX_JOINTS",
     "CONSTRAINT_FAMILIES",
     "QP_MEMORY_BUDGET_BYTES",
     "DenseQPSize",
@@ -547,6 +548,13 @@ def shift_plan(u: FloatArray, elapsed_s: float, dt_s: float) -> FloatArray:
     return (1.0 - frac) * u[idx] + frac * u[nxt]
 
 
+#: ``SQPSettings.linearisation: auto`` uses the CasADi linearisation up to this many joints. The
+#: virtual machine's instruction count grows about as n^3 (5 k at 2 joints, 141 k at 6: docs/
+#: performance.md, "Lean RTI path"), at 2.5-4 ns each, against 100-270 us for the Pinocchio
+#: linearisation: 3 times faster at 2 joints, 2.5 times slower at 6, even at about 4.
+AUTO_CASADI_MAX_JOINTS = 3
+
+
 @params_dataclass
 class SQPSettings:
     """Settings of :class:`~vampc.controllers.mpc.sqp.SQPSolver` (the ``sqp`` block of the MPC).
@@ -585,15 +593,17 @@ class SQPSettings:
             so the closed loop does not depend on the machine's load and stays reproducible) or
             ``"wall"`` (``time.perf_counter``: what a robot's control period sees; use it on the
             real-time target).
-        linearisation: How each SQP iteration linearises the prediction: ``"pinocchio"`` (the
-            default: one Pinocchio pass per predicted state and batched NumPy,
-            :class:`~vampc.controllers.mpc.prediction.Predictor`) or ``"casadi"`` (one CasADi
+        linearisation: How each SQP iteration linearises the prediction: ``"pinocchio"`` (one
+            Pinocchio pass per predicted state and batched NumPy,
+            :class:`~vampc.controllers.mpc.prediction.Predictor`), ``"casadi"`` (one CasADi
             SX function of the plan evaluated in CasADi's virtual machine,
             :class:`~vampc.controllers.mpc.casadi_linearisation.CasadiPredictor`; the same model
-            to rounding, about 1e-12 relative). ``"casadi"`` is faster on a two-joint arm (RTI
-            step median 0.24 -> 0.15 ms on two_link_paper) and slower from six joints (UR5 0.41
-            -> 0.80 ms, Panda 0.56 -> 1.52 ms; docs/performance.md, "Lean RTI path"); it needs
-            the robot's URDF file.
+            to rounding, about 1e-12 relative; needs the robot's URDF file and refuses scaled
+            links) or ``"auto"`` (the default: ``"casadi"`` for robots of at most
+            :data:`AUTO_CASADI_MAX_JOINTS` joints whose URDF has the controller's inertias, else
+            ``"pinocchio"``). ``"casadi"`` is faster on a two-joint arm (RTI step median 0.24 ->
+            0.15 ms on two_link_paper) and slower from six joints (UR5 0.41 -> 0.80 ms, Panda
+            0.56 -> 1.52 ms; docs/performance.md, "Lean RTI path").
     """
 
     mode: Literal["sqp", "rti"] = "rti"
@@ -606,7 +616,7 @@ class SQPSettings:
     qp_max_iterations: PositiveInt = 1000
     deadline_ms: PositiveNum | None = None
     deadline_clock: Literal["thread_cpu", "wall"] = "thread_cpu"
-    linearisation: Literal["pinocchio", "casadi"] = "pinocchio"
+    linearisation: Literal["auto", "pinocchio", "casadi"] = "auto"
 
 
 def check_stage(

@@ -49,6 +49,7 @@ from numpy.typing import NDArray
 from vampc.controllers.mpc.constraints import MPCConstraint, build_constraints, row_violation
 from vampc.controllers.mpc.prediction import Linearisation, Predictor, predict_states
 from vampc.controllers.mpc.problem import (
+    AUTO_CASADI_MAX_JOINTS,
     MPCEvaluation,
     MPCProgramme,
     MPCSolution,
@@ -60,8 +61,9 @@ from vampc.errors import ControllerError
 
 if TYPE_CHECKING:
     from vampc.controllers.base import ControllerContext
+    from vampc.model.robot import RobotModel
 
-__all__ = ["DEADLINE_CLOCKS", "SQPSolver"]
+__all__ = ["DEADLINE_CLOCKS", "SQPSolver", "resolve_linearisation"]
 
 FloatArray = NDArray[np.float64]
 
@@ -72,6 +74,32 @@ DEADLINE_CLOCKS: dict[str, Callable[[], float]] = {
     "thread_cpu": DEADLINE_CLOCK,
     "wall": time.perf_counter,
 }
+
+
+def resolve_linearisation(setting: str, robot: RobotModel) -> Literal["pinocchio", "casadi"]:
+    """The linearisation ``SQPSettings.linearisation`` asks for, with ``"auto"`` decided.
+
+    ``"auto"``: ``"casadi"`` for a robot of at most :data:`AUTO_CASADI_MAX_JOINTS` joints built
+    from a URDF file whose inertias are the robot model's (no scaled links), else
+    ``"pinocchio"``.
+
+    Args:
+        setting: ``"auto"``, ``"pinocchio"`` or ``"casadi"``.
+        robot: The controller's robot model.
+
+    Returns:
+        ``"pinocchio"`` or ``"casadi"``.
+    """
+    if setting == "pinocchio":
+        return "pinocchio"
+    if setting == "casadi":
+        return "casadi"
+    if robot.n > AUTO_CASADI_MAX_JOINTS or robot.urdf_path is None:
+        return "pinocchio"
+    from vampc.controllers.mpc.casadi_model import CasadiRobotModel, same_inertias
+
+    casadi_robot = CasadiRobotModel.from_robot_model(robot)
+    return "casadi" if same_inertias(robot, casadi_robot) else "pinocchio"
 
 
 class SQPSolver:
@@ -123,8 +151,10 @@ class SQPSolver:
         self.mode: Literal["sqp", "rti"] = self.settings.mode
         self.context = context
         self.programme = programme
+        #: The linearisation in use, ``"pinocchio"`` or ``"casadi"`` (``auto`` resolved).
+        self.linearisation = resolve_linearisation(self.settings.linearisation, context.robot)
         predictor_class: type[Predictor] = Predictor
-        if self.settings.linearisation == "casadi":
+        if self.linearisation == "casadi":
             from vampc.controllers.mpc.casadi_linearisation import CasadiPredictor
 
             predictor_class = CasadiPredictor
