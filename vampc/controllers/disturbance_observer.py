@@ -136,7 +136,8 @@ class DisturbanceObserver:
         self._neg_limit_Nm = -limit
         self._limits = limit.tolist()  # Python floats for the 1 kHz saturation report
         self._gain_per_s = float(self.params.bandwidth_per_s)
-        self._alpha_dt: tuple[float, float] = (math.nan, 0.0)  # (dt, 1 - exp(-K_O dt))
+        self._alpha_dt_s = math.nan  # the dt of _alpha_value
+        self._alpha_value = 0.0  # 1 - exp(-K_O dt)
         self.reset()
 
     def reset(self) -> None:
@@ -144,9 +145,10 @@ class DisturbanceObserver:
         self._r = np.zeros(self.n)
         self._q_prev: FloatArray | None = None  # the state of the last update
         self._dq_prev = np.zeros(self.n)
-        # compensated_torque's memory: the torques over the interval that ends at its next call.
+        # compensated_torque's memory: the torques over the interval that ends at its next call
+        # (the contact torque None when it is zero).
         self._applied_Nm = np.zeros(self.n)
-        self._external_Nm = np.zeros(self.n)
+        self._external_Nm: FloatArray | None = None
         self._t_prev_s = -math.inf
 
     @property
@@ -215,18 +217,22 @@ class DisturbanceObserver:
         return self._advance(q, dq, tau, ext, dt)
 
     def _advance(
-        self, q: FloatArray, dq: FloatArray, tau: FloatArray, ext: FloatArray, dt: float
+        self, q: FloatArray, dq: FloatArray, tau: FloatArray, ext: FloatArray | None, dt: float
     ) -> FloatArray:
-        """:meth:`_update` without the checks: float64 arrays of shape (n,), ``dt > 0``."""
+        """:meth:`_update` without the checks: float64 arrays of shape (n,) (``ext`` None for
+        zeros), ``dt > 0``."""
         q_prev, dq_prev = self._q_prev, self._dq_prev
         if q_prev is not None:
             # y = M_{k-1} (dq_k - dq_{k-1}) / dt + C_{k-1} dq_{k-1} + G_{k-1} - tau - tau_ext: the
             # interval's mean disturbance (module docstring), one RNEA (a new array).
             y = pin.rnea(self.robot.model, self.robot.data, q_prev, dq_prev, (dq - dq_prev) / dt)
             y -= tau
-            y -= ext
+            if ext is not None:  # (y - 0.0 is y, bit for bit)
+                y -= ext
             y -= self._r
-            y *= self._alpha(dt)  # exact low pass of bandwidth K_O (zero-order hold of y)
+            if dt != self._alpha_dt_s:
+                self._alpha_dt_s, self._alpha_value = dt, -math.expm1(-self._gain_per_s * dt)
+            y *= self._alpha_value  # exact low pass of bandwidth K_O (zero-order hold of y)
             self._r += y
         self._q_prev = q.copy()  # copies: the caller may modify its arrays
         self._dq_prev = dq.copy()
@@ -297,12 +303,47 @@ class DisturbanceObserver:
         if not fit_and_finite((self.n,), q, dq):
             self._check_vector(q, "q")
             self._check_vector(dq, "dq")
+        contact = contact_torque_Nm
+        if contact is None:
+            fx, fy, fz = force.tolist()
+            if not (fx == 0.0 and fy == 0.0 and fz == 0.0):  # J^T 0 = 0: no Jacobian
+                contact = self.robot.ee_force_torque_unchecked(q, force)
+        elif contact.shape != (self.n,):
+            raise ControllerError(
+                f"contact_torque_Nm must have shape ({self.n},), got {contact.shape}"
+            )
+        tau, excess = self.compensate_unchecked(t_s, q, dq, command, contact)
+        return TorqueCommand(torque_Nm=tau, saturates=excess > 0.0, max_excess_Nm=excess)
+
+    def compensate_unchecked(
+        self,
+        t_s: float,
+        q: FloatArray,
+        dq: FloatArray,
+        command_Nm: FloatArray,
+        contact_torque_Nm: FloatArray | None,
+    ) -> tuple[FloatArray, float]:
+        """:meth:`compensated_torque` without the checks (the controller's 1 kHz path, whose
+        observation is checked once where it enters).
+
+        Args:
+            t_s: Time of the call, s.
+            q: Measured joint positions, rad, finite float64 array of shape (n,).
+            dq: Measured joint velocities, rad/s, finite float64 array of shape (n,).
+            command_Nm: The torque generator's command, N m, float64 array of shape (n,).
+            contact_torque_Nm: ``J(q)^T F`` of this call's ``q`` and force, N m, float64 array
+                of shape (n,), or None for a zero force.
+
+        Returns:
+            ``(tau_cmd - r, max_j |tau_j| - limit_j)``: the torque, N m (a new array, not
+            clipped), and its largest excess over ``torque_limit_Nm``, N m (> 0: it saturates).
+        """
         dt = t_s - self._t_prev_s
         if not (math.isfinite(dt) and dt > 0.0):  # the first call, or time went back: restart
             self.reset()
             dt = 1.0  # not used by the first update
         # The held torques are this object's own (checked when they came in): no checks.
-        tau = command - self._advance(q, dq, self._applied_Nm, self._external_Nm, dt)
+        tau = command_Nm - self._advance(q, dq, self._applied_Nm, self._external_Nm, dt)
         # The saturation report on Python floats (as the torque generator's), the clip only when
         # it is needed (np.minimum/np.maximum: cheaper than np.clip).
         excess = max(map(_excess, tau.tolist(), self._limits))
@@ -310,24 +351,10 @@ class DisturbanceObserver:
             self._applied_Nm = np.minimum(np.maximum(tau, self._neg_limit_Nm), self._limit_Nm)
         else:
             self._applied_Nm = tau.copy()  # the caller may modify what it gets
-        if contact_torque_Nm is None:
-            self._external_Nm = self.external_torque_Nm(q, force)
-        elif contact_torque_Nm.shape == (self.n,):
-            self._external_Nm = -contact_torque_Nm  # -J^T F (Eq. 1), a new array
-        else:
-            raise ControllerError(
-                f"contact_torque_Nm must have shape ({self.n},), got {contact_torque_Nm.shape}"
-            )
+        # -J^T F (Eq. 1), a new array; None: zero.
+        self._external_Nm = None if contact_torque_Nm is None else -contact_torque_Nm
         self._t_prev_s = t_s
-        return TorqueCommand(torque_Nm=tau, saturates=excess > 0.0, max_excess_Nm=excess)
-
-    def _alpha(self, dt: float) -> float:
-        """``1 - exp(-K_O dt)``, cached for the last ``dt``."""
-        last_dt, alpha = self._alpha_dt
-        if dt != last_dt:
-            alpha = -math.expm1(-self._gain_per_s * dt)
-            self._alpha_dt = (dt, alpha)
-        return alpha
+        return tau, excess
 
     def _check_vector(self, value: FloatArray, name: str) -> None:
         if value.shape != (self.n,):

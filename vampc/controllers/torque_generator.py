@@ -119,19 +119,51 @@ class TorqueGenerator:
                 raise ControllerError(f"force_world_N must be a finite 3-vector, got {f}")
             if fx == 0.0 and fy == 0.0 and fz == 0.0:
                 f = None  # J^T 0 = 0: skip the Jacobian
-        # Eq. 24 solved for T: tau = M u + C dq + G + J^T F_meas (Eq. 1).
-        tau = self.robot.inverse_dynamics_unchecked(q, dq, u)
-        contact: FloatArray | None = None
-        if f is not None:
-            contact = self.robot.ee_force_torque_unchecked(q, f)
-            tau += contact
-        excess = max(map(_excess, tau.tolist(), self._limits))
+        tau, contact = self.torque_unchecked(q, dq, u, f)
+        excess = self.max_excess_Nm(tau)
         return TorqueCommand(
             torque_Nm=tau,
             saturates=excess > 0.0,
             max_excess_Nm=excess,
             contact_torque_Nm=contact,
         )
+
+    def torque_unchecked(
+        self,
+        q: FloatArray,
+        dq: FloatArray,
+        acceleration_rad_s2: FloatArray,
+        force_world_N: FloatArray | None,
+    ) -> tuple[FloatArray, FloatArray | None]:
+        """:meth:`torque` without the checks and the saturation report (the controller's 1 kHz
+        path, whose observation is checked once where it enters).
+
+        Args:
+            q: Measured joint positions, rad, finite float64 array of shape (n,).
+            dq: Measured joint velocities, rad/s, finite float64 array of shape (n,).
+            acceleration_rad_s2: Planned joint acceleration u, rad/s^2, finite float64 (n,).
+            force_world_N: Force on the environment, world, N, finite float64 (3,), or None
+                for a zero force (no frame Jacobian).
+
+        Returns:
+            ``(tau, J^T F)``: the raw torque ``M u + C dq + G + J^T F``, N m, shape (n,) (a new
+            array), and its contact term (None when ``force_world_N`` is None).
+        """
+        # Eq. 24 solved for T: tau = M u + C dq + G + J^T F_meas (Eq. 1).
+        tau = self.robot.inverse_dynamics_unchecked(q, dq, acceleration_rad_s2)
+        if force_world_N is None:
+            return tau, None
+        contact = self.robot.ee_force_torque_unchecked(q, force_world_N)
+        tau += contact
+        return tau, contact
+
+    def max_excess_Nm(self, torque_Nm: FloatArray) -> float:
+        """Largest ``|tau_j| - limit_j`` of a torque, N m (> 0: the actuators would clip it).
+
+        Args:
+            torque_Nm: Joint torques, N m, float64 array of shape (n,).
+        """
+        return max(map(_excess, torque_Nm.tolist(), self._limits))
 
     def _vector(self, value: ArrayLike, name: str) -> FloatArray:
         arr = np.asarray(value, dtype=np.float64)

@@ -854,8 +854,15 @@ class RobotModel:
         For the two-link arm: ``(l1 cos q1 + l2 cos(q1+q2), l1 sin q1 + l2 sin(q1+q2), 0)``
         (Eq. 29).
         """
-        # frame_placement without the frame lookup and the rotation's copy (a 1 kHz call).
-        pin.forwardKinematics(self.model, self.data, self._vector(q, "q"))
+        return self.ee_position_unchecked(self._vector(q, "q"))
+
+    def ee_position_unchecked(self, q: FloatArray) -> FloatArray:
+        """:meth:`ee_position` without the argument check (the controller's 1 kHz path).
+
+        ``q`` must already be a float64 array of shape ``(n,)``. Returns a new array, m.
+        """
+        # frame_placement without the frame lookup and the rotation's copy.
+        pin.forwardKinematics(self.model, self.data, q)
         placement = pin.updateFramePlacement(self.model, self.data, self.ee_frame_id)
         return np.array(placement.translation)
 

@@ -72,7 +72,8 @@ from vampc.controllers.mpc.problem import (
 )
 from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.controllers.torque_generator import TorqueGenerator
-from vampc.errors import ConfigError
+from vampc._validation import fit_and_finite
+from vampc.errors import ConfigError, ControllerError
 from vampc.model.contact import find_contact_plane
 from vampc.params import Bool, NonNegativeNum, PositiveNum, params_dataclass
 
@@ -450,7 +451,7 @@ class MPCController(Controller):
         # The force bounds' offsets from the call: the grid points, then the sub-steps.
         self._force_offsets_s = np.concatenate([self._dt_steps, self._substep_times_s])
         self._zero_offset = np.zeros(context.features.dim)
-        self._zero_force = np.zeros(3)
+        self._joints_shape = (context.robot.n,)
         self.reset()
 
     def reset(self) -> None:
@@ -475,10 +476,17 @@ class MPCController(Controller):
         self._feature_offset_px: FloatArray | None = None
 
     def step(self, obs: Observation) -> ControlOutput:
-        """One call at the plant rate: admittance, MPC when due, torque generator."""
+        """One call at the plant rate: admittance, MPC when due, torque generator.
+
+        Raises:
+            ControllerError: If ``obs.q`` or ``obs.dq`` is not n finite values, or the force the
+                torque generator compensates is not finite (checked here once: the torque
+                generator and the observer then run without their own checks).
+        """
+        q, dq = self._checked_joints(obs)
         if obs.new_camera_frame or self._q_frame is None:
             # The joint positions of the frame's capture (they differ from q under latency).
-            q_frame = obs.q if obs.camera_q is None else obs.camera_q
+            q_frame = q if obs.camera_q is None else obs.camera_q
             self._q_frame = np.array(q_frame, dtype=float)
             frame_dt_s = obs.camera_time_s - self._frame_time_s
             self._frame_time_s = obs.camera_time_s
@@ -494,7 +502,7 @@ class MPCController(Controller):
         position: FloatArray | None = None
         if self.force_estimator is not None:
             # Filter, tare, contact and the wall's estimate (docs/force_estimation.md).
-            position = self.context.robot.ee_position(obs.q)
+            position = self.context.robot.ee_position_unchecked(q)
             estimate = self.force_estimator.update(
                 obs.force_world_N,
                 obs.force_valid,
@@ -519,28 +527,33 @@ class MPCController(Controller):
         # calls until the next solve).
         u0, solution_info = self._solution_info
         force = (
-            obs.force_world_N
+            np.asarray(obs.force_world_N, dtype=float)
             if estimate is None
             else contact_feedforward_N(
                 estimate, obs.force_direction_world, self.params.contact_feedforward_margin_N
             )
         )
-        command = self.torque_generator.torque(obs.q, obs.dq, u0, force)
+        if force.shape != (3,):
+            raise ControllerError(f"force_world_N must be a finite 3-vector, got {force}")
+        fx, fy, fz = force.tolist()
+        if not math.isfinite(fx + fy + fz):
+            raise ControllerError(f"force_world_N must be a finite 3-vector, got {force}")
+        # Eq. 24 solved for T; J^T 0 = 0: no Jacobian for a zero force.
+        torque, contact = self.torque_generator.torque_unchecked(
+            q, dq, u0, None if fx == 0.0 and fy == 0.0 and fz == 0.0 else force
+        )
         if self.disturbance_observer is not None:
             # tau = tau_cmd - r: the observer's estimate of the model's torque error (its model
             # of the contact is the force the torque generator compensates, and its J^T F).
-            command = self.disturbance_observer.compensated_torque(
-                obs.t_s,
-                obs.q,
-                obs.dq,
-                self._zero_force if force is None else force,
-                command.torque_Nm,
-                command.contact_torque_Nm,
+            torque, excess = self.disturbance_observer.compensate_unchecked(
+                obs.t_s, q, dq, torque, contact
             )
+        else:
+            excess = self.torque_generator.max_excess_Nm(torque)
         info: dict[str, Any] = {
             "mpc_solved": solved,
             **solution_info,
-            "torque_saturates": command.saturates,
+            "torque_saturates": excess > 0.0,
         }
         if solved:
             sol = self.solution
@@ -558,11 +571,23 @@ class MPCController(Controller):
                     event["solve_ms"] = sol.solve_time_ms
                 info["events"] = event
         return ControlOutput(
-            torque_Nm=command.torque_Nm,
+            torque_Nm=torque,
             reference_features_px=s_r,
             solve_ms=solve_ms,
             info=info,
         )
+
+    def _checked_joints(self, obs: Observation) -> tuple[FloatArray, FloatArray]:
+        """``obs.q, obs.dq`` as float64 arrays, checked: shape (n,), finite."""
+        q = np.asarray(obs.q, dtype=float)
+        dq = np.asarray(obs.dq, dtype=float)
+        if not fit_and_finite(self._joints_shape, q, dq):
+            for name, value in (("q", q), ("dq", dq)):
+                if value.shape != self._joints_shape or not np.all(np.isfinite(value)):
+                    raise ControllerError(
+                        f"obs.{name} must be {self._joints_shape[0]} finite values, got {value}"
+                    )
+        return q, dq
 
     def _model_penetration_m(self, obs: Observation, estimate: ForceEstimate) -> float:
         """phi0 of the MPC's force model: the tool's penetration into the estimated wall, m.
@@ -684,7 +709,12 @@ class MPCController(Controller):
                 else previous
             )
         sol = self.solution = self.solver.solve(stage, guess)
-        u0 = sol.u[0].copy()
+        u0 = np.array(sol.u[0], dtype=float)
+        if not fit_and_finite(self._joints_shape, u0):  # checked once per plan, not per call
+            raise ControllerError(
+                f"the MPC's planned acceleration u_0 must be {self._joints_shape[0]} finite "
+                f"values, got {u0}"
+            )
         u0.setflags(write=False)
         self._solution_info = (
             u0,
