@@ -48,6 +48,7 @@ from typing import Any, ClassVar, Literal, get_args
 import numpy as np
 from pydantic import field_validator, model_validator
 
+from vampc._validation import fit_and_finite
 from vampc.controllers.admittance import AdmittanceParams, VisualAdmittance
 from vampc.controllers.base import (
     Controller,
@@ -72,7 +73,6 @@ from vampc.controllers.mpc.problem import (
 )
 from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.controllers.torque_generator import TorqueGenerator
-from vampc._validation import fit_and_finite
 from vampc.errors import ConfigError, ControllerError
 from vampc.model.contact import find_contact_plane
 from vampc.params import Bool, NonNegativeNum, PositiveNum, params_dataclass
