@@ -9,8 +9,12 @@ The closed loop is run ``R`` times and its best wall time kept, with the MPC ste
 is the work done at every plant step. One more run records what each part of the loop saw (the
 controller's observations and outputs through a delegating controller, the states and torques
 from the log); then each part is run again on its recorded sequence, ``R`` times from a fresh
-state (reset plant, sensors and admittance), and the best time is kept (the least noisy
-measurement on a shared machine).
+state (reset plant, sensors, admittance, force estimator and reference, observer), and the best
+time is kept (the least noisy measurement on a shared machine). The MPC's parts are replayed
+through their public (checked) methods on the inputs the controller gave them (the tool
+position, the force estimate and the contact feed-forward recomputed from the observations);
+the controller's own calls are replayed whole on the recorded observations (the same MPC
+solves, counted apart).
 """
 
 from __future__ import annotations
@@ -25,7 +29,10 @@ import numpy as np
 
 from vampc.controllers.admittance import VisualAdmittance
 from vampc.controllers.base import Controller, ControlOutput, Observation
-from vampc.controllers.mpc.controller import MPCController, MPCStep
+from vampc.controllers.disturbance_observer import DisturbanceObserver
+from vampc.controllers.force_estimation import ForceEstimator
+from vampc.controllers.force_reference import ForceReference
+from vampc.controllers.mpc.controller import MPCController, MPCStep, contact_feedforward_N
 from vampc.controllers.safety import SafetyLimits, safe_set_violation
 from vampc.controllers.torque_generator import TorqueGenerator
 from vampc.model.features import PointFeatures
@@ -111,15 +118,9 @@ def _parts(scenario: Scenario, log: Log, recording: _Recording, repeats: int) ->
     parts["safe-set check"] = _best_s(
         lambda: [safe_set_violation(obs, limits) for obs in observations], None, repeats
     )
-    plans = [out.info.get("planned_acceleration_rad_s2") for _, out in calls]
-    inputs = [(obs, u) for (obs, _), u in zip(calls, plans, strict=True) if u is not None]
-    if len(inputs) == len(calls):  # an MPC: its torque generator on the plans it held
-        generator = TorqueGenerator(context.robot, context.torque_limit_Nm)
-        parts["torque generator"] = _best_s(
-            lambda: [generator.torque(o.q, o.dq, u, o.force_world_N) for o, u in inputs],
-            None,
-            repeats,
-        )
+    inner = recording.inner
+    if isinstance(inner, MPCController):
+        parts.update(_mpc_parts(inner, calls, dt, repeats))
     admittance = getattr(recording.inner, "admittance", None)
     if isinstance(admittance, VisualAdmittance):
         parts["visual admittance (its 50 Hz image map included)"] = _best_s(
@@ -128,6 +129,89 @@ def _parts(scenario: Scenario, log: Log, recording: _Recording, repeats: int) ->
             repeats,
         )
     return parts
+
+
+def _mpc_parts(
+    controller: MPCController,
+    calls: list[tuple[Observation, ControlOutput]],
+    dt: float,
+    repeats: int,
+) -> dict[str, float]:
+    """Best time of each 1 kHz part of an MPC controller on its recorded inputs, s (whole run)."""
+    context, p = controller.context, controller.params
+    robot = context.robot
+    observations = [obs for obs, _ in calls]
+    plans = [out.info["planned_acceleration_rad_s2"] for _, out in calls]
+    parts: dict[str, float] = {}
+    parts["tool position (controller's model)"] = _best_s(
+        lambda: [robot.ee_position(o.q) for o in observations], None, repeats
+    )
+    forces = [o.force_world_N for o in observations]
+    if controller.force_estimator is not None:
+        positions = [robot.ee_position(o.q) for o in observations]
+        estimator = ForceEstimator(
+            context.environment,
+            controller.force_estimator.params,
+            prior_stiffness_N_per_m=controller.force_estimator.prior_stiffness_N_per_m,
+            rate_Hz=context.plant_rate_Hz,
+        )
+        inputs = [
+            (o.force_world_N, o.force_valid, x, o.force_direction_world, dt)
+            for o, x in zip(observations, positions, strict=True)
+        ]
+        parts["force estimator"] = _best_s(
+            lambda: [estimator.update(*a) for a in inputs], estimator.reset, repeats
+        )
+        estimator.reset()
+        estimates = [estimator.update(*a) for a in inputs]
+        margin = p.contact_feedforward_margin_N
+        forces = [
+            contact_feedforward_N(e, o.force_direction_world, margin)
+            for o, e in zip(observations, estimates, strict=True)
+        ]
+        if controller.force_reference is not None:
+            reference = ForceReference(context, controller.force_reference.params)
+            triples = list(zip(observations, estimates, positions, strict=True))
+            parts["force reference (its 50 Hz image map included)"] = _best_s(
+                lambda: [reference.update(o, dt, e, x) for o, e, x in triples],
+                reference.reset,
+                repeats,
+            )
+    generator = TorqueGenerator(robot, context.torque_limit_Nm)
+    held = list(zip(observations, plans, forces, strict=True))
+    parts["torque generator"] = _best_s(
+        lambda: [generator.torque(o.q, o.dq, u, f) for o, u, f in held], None, repeats
+    )
+    if controller.disturbance_observer is not None:
+        observer = DisturbanceObserver(
+            robot, controller.disturbance_observer.params, torque_limit_Nm=context.torque_limit_Nm
+        )
+        commands = [(o, f, generator.torque(o.q, o.dq, u, f)) for o, u, f in held]
+        parts["disturbance observer"] = _best_s(
+            lambda: [
+                observer.compensated_torque(o.t_s, o.q, o.dq, f, c.torque_Nm, c.contact_torque_Nm)
+                for o, f, c in commands
+            ],
+            observer.reset,
+            repeats,
+        )
+    return parts
+
+
+def _controller_calls_s(
+    controller: Controller, observations: list[Observation], solve_s: list[float], repeats: int
+) -> float:
+    """Best time of the controller's calls replayed on the recorded observations, without its
+    MPC steps (``solve_s[0]``, counted by the ``on_step`` hook), s (whole run)."""
+    best = np.inf
+    for _ in range(repeats):
+        controller.reset()
+        solve_s[0] = 0.0
+        start = time.perf_counter()
+        for obs in observations:
+            controller.step(obs)
+        best = min(best, time.perf_counter() - start - solve_s[0])
+    return float(best)
 
 
 def main() -> None:
@@ -159,6 +243,9 @@ def main() -> None:
     n = log.n_steps
     us = 1e6 / n
     parts = _parts(scenario, log, recording, args.repeats)
+    replayed_s = _controller_calls_s(
+        controller, [obs for obs, _ in recording.calls], solve_s, args.repeats
+    )
     print(
         f"{args.scenario} {args.controller}: {n} plant steps, closed loop "
         f"{log.t_s[-1] / best_wall:.2f}x real time (best of {args.repeats})"
@@ -169,6 +256,7 @@ def main() -> None:
     for name, seconds in parts.items():
         print(f"  {name:50s} {seconds * us:7.2f} us")
     print(f"  {'controller calls without MPC steps (one run)':50s} {controller_s * us:7.2f} us")
+    print(f"  {'controller calls without MPC steps (replayed)':50s} {replayed_s * us:7.2f} us")
     print(f"  {'sum of the parts':50s} {sum(parts.values()) * us:7.2f} us")
 
 

@@ -190,6 +190,30 @@ def test_a_contact_torque_passed_to_compensated_torque_is_its_own(two_link: Robo
         given.compensated_torque(1.0, Q_WALL, np.zeros(2), force, command, np.zeros(3))
 
 
+def test_the_unchecked_compensation_is_the_checked_one_bit_for_bit(two_link: RobotModel) -> None:
+    """compensate_unchecked (the controller's path: J^T F given, None for a zero force) gives
+    the torques, excesses and estimates of compensated_torque bit for bit, across saturation,
+    zero and non-zero forces and a restart in time."""
+    checked = observer(two_link, torque_limit_Nm=np.array([30.0, 4.0]))
+    unchecked = observer(two_link, torque_limit_Nm=np.array([30.0, 4.0]))
+    rng = np.random.default_rng(7)
+    times = [k * DT_S for k in range(150)] + [0.05 + k * DT_S for k in range(50)]  # restart
+    saturated = 0
+    for k, t in enumerate(times):
+        q = Q_WALL + 0.01 * rng.standard_normal(2)
+        dq = 0.1 * rng.standard_normal(2)
+        force = np.array([10.0 + rng.standard_normal(), 0.5, 0.0]) if k % 3 else np.zeros(3)
+        command = two_link.gravity_torque(q) + 3.0 * rng.standard_normal(2)
+        jtf = two_link.ee_jacobian(q).T @ force if force.any() else None
+        a = checked.compensated_torque(t, q, dq, force, command)
+        tau, excess = unchecked.compensate_unchecked(t, q, dq, command, jtf)
+        assert tau.tobytes() == a.torque_Nm.tobytes()
+        assert excess == a.max_excess_Nm and (excess > 0.0) == a.saturates
+        saturated += a.saturates
+    assert unchecked.estimate_Nm.tobytes() == checked.estimate_Nm.tobytes()
+    assert 0 < saturated < len(times)  # both branches of the clip were taken
+
+
 @pytest.mark.parametrize("scale", [0.9, 1.1])
 def test_compensation_removes_the_steady_error_of_a_gravity_error(
     two_link: RobotModel, scale: float

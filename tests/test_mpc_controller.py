@@ -470,6 +470,39 @@ def test_torque_generator_reports_and_checks_as_numpy_would(two_link: RobotModel
 
 
 @pytest.mark.skipif(not SCENARIO.is_file(), reason="scenario not available")
+def test_torque_generator_unchecked_is_the_checked_path_bit_for_bit(two_link: RobotModel) -> None:
+    """torque_unchecked + max_excess_Nm (the controller's path) are torque() bit for bit; a
+    None force is the zero force (no contact term)."""
+    limit = np.array([20.0, 3.0])
+    gen = TorqueGenerator(two_link, limit)
+    rng = np.random.default_rng(5)
+    for k in range(50):
+        q, dq, u = rng.standard_normal(2), rng.standard_normal(2), 5.0 * rng.standard_normal(2)
+        f = 10.0 * rng.standard_normal(3) if k % 2 else np.zeros(3)
+        cmd = gen.torque(q, dq, u, f)
+        tau, contact = gen.torque_unchecked(q, dq, u, f if k % 2 else None)
+        assert tau.tobytes() == cmd.torque_Nm.tobytes()
+        assert (contact is None) == (cmd.contact_torque_Nm is None) == (k % 2 == 0)
+        if contact is not None and cmd.contact_torque_Nm is not None:
+            assert contact.tobytes() == cmd.contact_torque_Nm.tobytes()
+        assert gen.max_excess_Nm(tau) == cmd.max_excess_Nm == float((np.abs(tau) - limit).max())
+
+
+def test_step_checks_the_joints_once_and_names_them(context: ControllerContext) -> None:
+    ctrl = ProposedMPC(context)
+    good = observe(context, 0.0, Q_START, np.zeros(2))
+    for name, bad in (("q", np.array([np.nan, 0.0])), ("dq", np.zeros(3))):
+        ctrl.reset()
+        with pytest.raises(ControllerError, match=rf"obs\.{name} must be 2 finite values"):
+            ctrl.step(replace(good, **{name: bad}))
+    classical = ClassicalMPC(context)  # the paper's path: the raw force is compensated
+    classical.step(good)
+    between = replace(good, t_s=1e-3, new_camera_frame=False)  # no MPC solve due
+    # (the paper's admittance integrates the inf first: an invalid multiply)
+    with np.errstate(invalid="ignore"), pytest.raises(ControllerError, match="finite 3-vector"):
+        classical.step(replace(between, force_world_N=np.array([np.inf, 0.0, 0.0])))
+
+
 def test_short_closed_loop_on_the_paper_scenario() -> None:
     from vampc.scenario.load import load_scenario
     from vampc.sim.loop import build_controller, simulate

@@ -82,6 +82,10 @@ def test_two_link_basics(two_link: RobotModel) -> None:
     np.testing.assert_allclose(
         two_link.ee_position([np.pi / 3, -np.pi / 3]), [1.3, np.sqrt(3) / 2, 0.0], atol=1e-12
     )
+    q_start = np.array([np.pi / 3, -np.pi / 3])
+    np.testing.assert_allclose(
+        two_link.ee_position_unchecked(q_start), [1.3, np.sqrt(3) / 2, 0.0], atol=1e-12
+    )
     m = two_link.mass_matrix([0.1, 0.2])
     np.testing.assert_array_equal(m, m.T)
     np.testing.assert_allclose(two_link.integrate([0.1, 0.2], [1.0, -2.0], 0.5), [0.6, -0.8])
