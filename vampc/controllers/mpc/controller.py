@@ -484,6 +484,9 @@ class MPCController(Controller):
                 generator and the observer then run without their own checks).
         """
         q, dq = self._checked_joints(obs)
+        # The feature model at this call's q when this call evaluated it (a new frame without
+        # latency), for the MPC's s0 of the same call; None otherwise.
+        model_px_at_q: FloatArray | None = None
         if obs.new_camera_frame or self._q_frame is None:
             # The joint positions of the frame's capture (they differ from q under latency).
             q_frame = q if obs.camera_q is None else obs.camera_q
@@ -491,10 +494,12 @@ class MPCController(Controller):
             frame_dt_s = obs.camera_time_s - self._frame_time_s
             self._frame_time_s = obs.camera_time_s
             if self.params.feature_offset_time_constant_s > 0.0:
+                model_px = self.context.features.features(self._q_frame)
+                if obs.camera_q is None:
+                    model_px_at_q = model_px
                 self._feature_offset_px = feature_offset_step_px(
                     self._feature_offset_px,
-                    np.asarray(obs.features_px, dtype=float)
-                    - self.context.features.features(self._q_frame),
+                    np.asarray(obs.features_px, dtype=float) - model_px,
                     frame_dt_s,
                     self.params.feature_offset_time_constant_s,
                 )
@@ -520,7 +525,7 @@ class MPCController(Controller):
         solve_ms = None
         solved = False
         if self.solution is None or obs.t_s >= self._next_solve_s - _DUE_EPS_S:
-            self._solve(obs, offset, estimate, position)
+            self._solve(obs, offset, estimate, position, model_px_at_q)
             solve_ms = self.solution.solve_time_ms if self.solution is not None else None
             solved = True
         # The parts of the info that change only when the MPC solves (read-only, shared by the
@@ -614,11 +619,14 @@ class MPCController(Controller):
         offset: FloatArray,
         estimate: ForceEstimate | None,
         position_world: FloatArray | None,
+        model_px_at_q0: FloatArray | None = None,
     ) -> None:
         """Solve the MPC of docs/mpc.md for this observation.
 
         ``estimate`` and ``position_world`` (the model's tool position at ``obs.q``) are this
-        call's, from :meth:`step` (None without a force estimator).
+        call's, from :meth:`step` (None without a force estimator); ``model_px_at_q0`` is the
+        feature model at ``obs.q`` when :meth:`step` evaluated it in this call (else None: it is
+        evaluated here).
         """
         start = time.perf_counter()
         p: MPCControllerParams = self.params
@@ -629,7 +637,8 @@ class MPCController(Controller):
         if self._feature_offset_px is not None:
             # The model's features at q0 plus the filtered camera-model offset (pixel noise
             # averaged out, calibration error kept).
-            s0 = ctx.features.features(q0) + self._feature_offset_px
+            model_px = ctx.features.features(q0) if model_px_at_q0 is None else model_px_at_q0
+            s0 = model_px + self._feature_offset_px
         elif self._q_frame is not None and self._frame_time_s < t - _DUE_EPS_S:
             # The frame is older than the joint state: move it to q0 with the feature model.
             s0 = s0 + ctx.features.features(q0) - ctx.features.features(self._q_frame)
