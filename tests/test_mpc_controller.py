@@ -503,6 +503,27 @@ def test_step_checks_the_joints_once_and_names_them(context: ControllerContext) 
         classical.step(replace(between, force_world_N=np.array([np.inf, 0.0, 0.0])))
 
 
+def test_the_mpc_starts_from_the_model_plus_the_filtered_camera_offset(
+    context: ControllerContext,
+) -> None:
+    """s0 = s(q0) + o with o the low-passed frame offset (feature_offset_step_px), on two frames
+    at other joints (the frame's own model evaluation is the MPC's s(q0) of the same call)."""
+    stages: list = []
+    ctrl = ProposedMPC(context, on_step=lambda step: stages.append(step.stage))
+    features = context.features
+    q1, q2 = np.asarray(Q_START, dtype=float), np.asarray(Q_START, dtype=float) + 0.02
+    bias1, bias2 = np.full(features.dim, 3.0), np.full(features.dim, -1.0)
+    first = observe(context, 0.0, q1, np.zeros(2))
+    ctrl.step(replace(first, features_px=features.features(q1) + bias1))
+    second = observe(context, 0.02, q2, np.zeros(2))
+    ctrl.step(replace(second, features_px=features.features(q2) + bias2))
+    assert len(stages) == 2
+    np.testing.assert_allclose(stages[0].features_px, features.features(q1) + bias1, atol=1e-9)
+    keep = math.exp(-0.02 / ctrl.params.feature_offset_time_constant_s)
+    offset = bias2 + keep * (bias1 - bias2)
+    np.testing.assert_allclose(stages[1].features_px, features.features(q2) + offset, atol=1e-9)
+
+
 def test_short_closed_loop_on_the_paper_scenario() -> None:
     from vampc.scenario.load import load_scenario
     from vampc.sim.loop import build_controller, simulate
