@@ -48,6 +48,7 @@ from typing import Any, ClassVar, Literal, get_args
 import numpy as np
 from pydantic import field_validator, model_validator
 
+from vampc._validation import fit_and_finite
 from vampc.controllers.admittance import AdmittanceParams, VisualAdmittance
 from vampc.controllers.base import (
     Controller,
@@ -72,7 +73,7 @@ from vampc.controllers.mpc.problem import (
 )
 from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.controllers.torque_generator import TorqueGenerator
-from vampc.errors import ConfigError
+from vampc.errors import ConfigError, ControllerError
 from vampc.model.contact import find_contact_plane
 from vampc.params import Bool, NonNegativeNum, PositiveNum, params_dataclass
 
@@ -450,7 +451,7 @@ class MPCController(Controller):
         # The force bounds' offsets from the call: the grid points, then the sub-steps.
         self._force_offsets_s = np.concatenate([self._dt_steps, self._substep_times_s])
         self._zero_offset = np.zeros(context.features.dim)
-        self._zero_force = np.zeros(3)
+        self._joints_shape = (context.robot.n,)
         self.reset()
 
     def reset(self) -> None:
@@ -475,18 +476,30 @@ class MPCController(Controller):
         self._feature_offset_px: FloatArray | None = None
 
     def step(self, obs: Observation) -> ControlOutput:
-        """One call at the plant rate: admittance, MPC when due, torque generator."""
+        """One call at the plant rate: admittance, MPC when due, torque generator.
+
+        Raises:
+            ControllerError: If ``obs.q`` or ``obs.dq`` is not n finite values, or the force the
+                torque generator compensates is not finite (checked here once: the torque
+                generator and the observer then run without their own checks).
+        """
+        q, dq = self._checked_joints(obs)
+        # The feature model at this call's q when this call evaluated it (a new frame without
+        # latency), for the MPC's s0 of the same call; None otherwise.
+        model_px_at_q: FloatArray | None = None
         if obs.new_camera_frame or self._q_frame is None:
             # The joint positions of the frame's capture (they differ from q under latency).
-            q_frame = obs.q if obs.camera_q is None else obs.camera_q
+            q_frame = q if obs.camera_q is None else obs.camera_q
             self._q_frame = np.array(q_frame, dtype=float)
             frame_dt_s = obs.camera_time_s - self._frame_time_s
             self._frame_time_s = obs.camera_time_s
             if self.params.feature_offset_time_constant_s > 0.0:
+                model_px = self.context.features.features(self._q_frame)
+                if obs.camera_q is None:
+                    model_px_at_q = model_px
                 self._feature_offset_px = feature_offset_step_px(
                     self._feature_offset_px,
-                    np.asarray(obs.features_px, dtype=float)
-                    - self.context.features.features(self._q_frame),
+                    np.asarray(obs.features_px, dtype=float) - model_px,
                     frame_dt_s,
                     self.params.feature_offset_time_constant_s,
                 )
@@ -494,7 +507,7 @@ class MPCController(Controller):
         position: FloatArray | None = None
         if self.force_estimator is not None:
             # Filter, tare, contact and the wall's estimate (docs/force_estimation.md).
-            position = self.context.robot.ee_position(obs.q)
+            position = self.context.robot.ee_position_unchecked(q)
             estimate = self.force_estimator.update(
                 obs.force_world_N,
                 obs.force_valid,
@@ -512,35 +525,40 @@ class MPCController(Controller):
         solve_ms = None
         solved = False
         if self.solution is None or obs.t_s >= self._next_solve_s - _DUE_EPS_S:
-            self._solve(obs, offset, estimate, position)
+            self._solve(obs, offset, estimate, position, model_px_at_q)
             solve_ms = self.solution.solve_time_ms if self.solution is not None else None
             solved = True
         # The parts of the info that change only when the MPC solves (read-only, shared by the
         # calls until the next solve).
         u0, solution_info = self._solution_info
         force = (
-            obs.force_world_N
+            np.asarray(obs.force_world_N, dtype=float)
             if estimate is None
             else contact_feedforward_N(
                 estimate, obs.force_direction_world, self.params.contact_feedforward_margin_N
             )
         )
-        command = self.torque_generator.torque(obs.q, obs.dq, u0, force)
+        if force.shape != (3,):
+            raise ControllerError(f"force_world_N must be a finite 3-vector, got {force}")
+        fx, fy, fz = force.tolist()
+        if not math.isfinite(fx + fy + fz):
+            raise ControllerError(f"force_world_N must be a finite 3-vector, got {force}")
+        # Eq. 24 solved for T; J^T 0 = 0: no Jacobian for a zero force.
+        torque, contact = self.torque_generator.torque_unchecked(
+            q, dq, u0, None if fx == 0.0 and fy == 0.0 and fz == 0.0 else force
+        )
         if self.disturbance_observer is not None:
             # tau = tau_cmd - r: the observer's estimate of the model's torque error (its model
             # of the contact is the force the torque generator compensates, and its J^T F).
-            command = self.disturbance_observer.compensated_torque(
-                obs.t_s,
-                obs.q,
-                obs.dq,
-                self._zero_force if force is None else force,
-                command.torque_Nm,
-                command.contact_torque_Nm,
+            torque, excess = self.disturbance_observer.compensate_unchecked(
+                obs.t_s, q, dq, torque, contact
             )
+        else:
+            excess = self.torque_generator.max_excess_Nm(torque)
         info: dict[str, Any] = {
             "mpc_solved": solved,
             **solution_info,
-            "torque_saturates": command.saturates,
+            "torque_saturates": excess > 0.0,
         }
         if solved:
             sol = self.solution
@@ -558,11 +576,23 @@ class MPCController(Controller):
                     event["solve_ms"] = sol.solve_time_ms
                 info["events"] = event
         return ControlOutput(
-            torque_Nm=command.torque_Nm,
+            torque_Nm=torque,
             reference_features_px=s_r,
             solve_ms=solve_ms,
             info=info,
         )
+
+    def _checked_joints(self, obs: Observation) -> tuple[FloatArray, FloatArray]:
+        """``obs.q, obs.dq`` as float64 arrays, checked: shape (n,), finite."""
+        q = np.asarray(obs.q, dtype=float)
+        dq = np.asarray(obs.dq, dtype=float)
+        if not fit_and_finite(self._joints_shape, q, dq):
+            for name, value in (("q", q), ("dq", dq)):
+                if value.shape != self._joints_shape or not np.all(np.isfinite(value)):
+                    raise ControllerError(
+                        f"obs.{name} must be {self._joints_shape[0]} finite values, got {value}"
+                    )
+        return q, dq
 
     def _model_penetration_m(self, obs: Observation, estimate: ForceEstimate) -> float:
         """phi0 of the MPC's force model: the tool's penetration into the estimated wall, m.
@@ -589,11 +619,14 @@ class MPCController(Controller):
         offset: FloatArray,
         estimate: ForceEstimate | None,
         position_world: FloatArray | None,
+        model_px_at_q0: FloatArray | None = None,
     ) -> None:
         """Solve the MPC of docs/mpc.md for this observation.
 
         ``estimate`` and ``position_world`` (the model's tool position at ``obs.q``) are this
-        call's, from :meth:`step` (None without a force estimator).
+        call's, from :meth:`step` (None without a force estimator); ``model_px_at_q0`` is the
+        feature model at ``obs.q`` when :meth:`step` evaluated it in this call (else None: it is
+        evaluated here).
         """
         start = time.perf_counter()
         p: MPCControllerParams = self.params
@@ -604,7 +637,8 @@ class MPCController(Controller):
         if self._feature_offset_px is not None:
             # The model's features at q0 plus the filtered camera-model offset (pixel noise
             # averaged out, calibration error kept).
-            s0 = ctx.features.features(q0) + self._feature_offset_px
+            model_px = ctx.features.features(q0) if model_px_at_q0 is None else model_px_at_q0
+            s0 = model_px + self._feature_offset_px
         elif self._q_frame is not None and self._frame_time_s < t - _DUE_EPS_S:
             # The frame is older than the joint state: move it to q0 with the feature model.
             s0 = s0 + ctx.features.features(q0) - ctx.features.features(self._q_frame)
@@ -684,7 +718,12 @@ class MPCController(Controller):
                 else previous
             )
         sol = self.solution = self.solver.solve(stage, guess)
-        u0 = sol.u[0].copy()
+        u0 = np.array(sol.u[0], dtype=float)
+        if not fit_and_finite(self._joints_shape, u0):  # checked once per plan, not per call
+            raise ControllerError(
+                f"the MPC's planned acceleration u_0 must be {self._joints_shape[0]} finite "
+                f"values, got {u0}"
+            )
         u0.setflags(write=False)
         self._solution_info = (
             u0,
