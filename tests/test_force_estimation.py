@@ -96,6 +96,15 @@ def test_update_checks() -> None:
         est.update(np.zeros(3), True, np.zeros(4), D, DT)
     with pytest.raises(ControllerError, match="direction_world must be finite"):
         est.update(np.zeros(3), True, at(1.4), np.array([np.inf, 0.0, 0.0]), DT)
+    # a non-finite sample would poison the filter and the tare: refused, naming the way out
+    est.update(np.zeros(3), True, at(1.4), D, DT)
+    before = est.estimate
+    for bad in (np.inf, np.nan):
+        with pytest.raises(ControllerError, match=r"finite.*force_valid=False"):
+            est.update(np.array([0.0, bad, 0.0]), True, at(1.4), D, DT)
+        assert est.estimate is before
+        assert est.update(np.array([0.0, bad, 0.0]), False, at(1.4), D, DT) is before  # held
+    assert est.update(np.zeros(3), True, at(1.4), D, DT).normal_force_N == 0.0
     soft = Environment((ContactPlane((WALL_X, 0, 0), NORMAL, 0.0, 0.0),))
     with pytest.raises(ControllerError, match="stiffness 0; give prior_stiffness_N_per_m"):
         ForceEstimator(soft, ForceEstimationParams(), rate_Hz=RATE_HZ).update(

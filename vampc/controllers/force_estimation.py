@@ -390,8 +390,9 @@ class ForceEstimator:
             The new estimate (also :attr:`estimate`).
 
         Raises:
-            ControllerError: If ``dt_s`` is not a finite number > 0, ``direction_world`` is not
-                finite, or the plane along it has stiffness 0 and there is no prior.
+            ControllerError: If ``dt_s`` is not a finite number > 0, ``force_world_N`` (of a
+                valid sample) or ``direction_world`` is not finite, or the plane along it has
+                stiffness 0 and there is no prior.
             ContactError: If a vector does not have shape (3,).
         """
         if not force_valid:
@@ -402,6 +403,12 @@ class ForceEstimator:
             self._set_coefficients(float(dt_s))
         p = self.params
         rx, ry, rz = xyz(force_world_N, "force_world_N")
+        if not (math.isfinite(rx) and math.isfinite(ry) and math.isfinite(rz)):
+            # One non-finite sample would poison the filter and the tare for good.
+            raise ControllerError(
+                f"ForceEstimator.update: force_world_N must be finite, got ({rx}, {ry}, {rz}); "
+                "mark a bad sample with force_valid=False (it is then held)"
+            )
         qx, qy, qz = xyz(position_world, "position_world")
         direction = tuple(xyz(direction_world, "direction_world"))
         if direction != self._direction:
