@@ -731,3 +731,27 @@ def test_classical_keeps_the_papers_force_path() -> None:
         where="controller.params.classical",
     )
     assert robust.force_reference is not None
+
+
+@pytest.mark.parametrize("unload_time_s", [None, 0.2])
+def test_the_step_down_of_the_command_is_unloaded_ahead(paper_scenario, unload_time_s) -> None:
+    # The paper case's 10 N ends with a step at 4 s. With the command as it is, the force rows
+    # ask the plan to drop the force between two sub-steps: the hard stage cannot, and the step
+    # falls back to the elastic QP (a force slack); spread over 0.2 s it never does, the force
+    # is under F_d + delta_f at and after the step, and the settled force is kept.
+    from vampc.analysis.metrics import compute_metrics
+    from vampc.sim.loop import build_controller, simulate
+
+    ctrl = build_controller(paper_scenario, "proposed", {"force_unload_time_s": unload_time_s})
+    slacks: list[float] = []
+    ctrl.on_step = lambda step: slacks.append(step.solution.active_slacks.get("force", 0.0))
+    log = simulate(paper_scenario, ctrl)
+    metrics = compute_metrics(log, paper_scenario)
+    if unload_time_s is None:
+        assert max(slacks) > 1e-3
+    else:
+        assert max(slacks) < 1e-6
+        t, f = log.t_s, log.normal_force_N
+        assert np.all(f[t >= 4.0] <= 0.5)
+        assert abs(metrics["settled_force_error_N"]) < 0.05
+        assert metrics["release_time_s"] < 0.01

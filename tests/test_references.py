@@ -285,6 +285,21 @@ def test_force_command_segments_and_direction() -> None:
     np.testing.assert_allclose(cmd.vector_world(3.5), 5.0 * d)
 
 
+def test_unloading_bound_spreads_each_decrease_over_the_time_before_it() -> None:
+    # 10 N on [2, 4) s, then 4 N on [4, 5) s touching it, then 0: two decreases, one rise.
+    cmd = ForceCommand((1.0, 0.0, 0.0), ((2.0, 4.0, 10.0), (4.0, 5.0, 4.0)))
+    times = [1.0, 2.0, 3.7, 3.8, 3.9, 3.99, 4.0, 4.5, 4.85, 4.9, 5.0, 6.0]
+    b = cmd.unloading_bound_N(times, 0.2)
+    # the line from 10 N to 4 N over [3.8, 4.0), from 4 N to 0 over [4.8, 5.0); elsewhere F*
+    expected = [0.0, 10.0, 10.0, 10.0, 7.0, 4.3, 4.0, 4.0, 3.0, 2.0, 0.0, 0.0]
+    np.testing.assert_allclose(b, expected, rtol=0.0, atol=1e-12)
+    assert np.all(b <= [cmd.magnitude_N(t) for t in times])
+    # a rise is kept as it is; no segment: F* itself
+    rise = ForceCommand(segments=((1.0, 2.0, 2.0), (2.0, 3.0, 6.0)))
+    assert rise.unloading_bound_N([1.95, 2.0], 0.5).tolist() == [2.0, 6.0]
+    assert ForceCommand().unloading_bound_N([0.0, 1.0], 0.2).tolist() == [0.0, 0.0]
+
+
 def test_force_command_empty() -> None:
     cmd = ForceCommand()
     assert cmd.first_active_time_s is None

@@ -250,11 +250,24 @@ class ForceReference:
     Args:
         context: The controller context (its robot and feature models give ``J_s J^+``).
         params: Placement of the reference and the correction law.
+        unload_time_s: If given, the force asked for is the command with each decrease spread
+            over this time before it (:meth:`~vampc.model.references.ForceCommand.
+            unloading_bound_N`, the MPC's ``force_unload_time_s``), s (> 0).
+        unload_lead_s: ... evaluated this far ahead, s (>= 0): the tool lags the reference.
     """
 
-    def __init__(self, context: ControllerContext, params: ForceReferenceParams) -> None:
+    def __init__(
+        self,
+        context: ControllerContext,
+        params: ForceReferenceParams,
+        *,
+        unload_time_s: float | None = None,
+        unload_lead_s: float = 0.0,
+    ) -> None:
         self.context = context
         self.params = params
+        self.unload_time_s = unload_time_s
+        self.unload_lead_s = unload_lead_s
         self._dim = int(context.features.dim)
         self._zero = np.zeros(self._dim)
         self._zero.flags.writeable = False
@@ -318,6 +331,12 @@ class ForceReference:
         p = self.params
         direction = obs.force_direction_world
         force_command = float(obs.force_command_N)
+        if self.unload_time_s is not None and force_command > 0.0:
+            # Unload ahead of a decrease of the command, as the MPC's force rows do.
+            unloading = self.context.force_command.unloading_bound_N(
+                (obs.t_s + self.unload_lead_s,), self.unload_time_s
+            )
+            force_command = min(force_command, float(unloading[0]))
         stiffness = float(contact.stiffness_N_per_m)
         tool = float(contact.penetration_m)
         to_desired = np.asarray(obs.desired_position_world, dtype=float) - position_world

@@ -575,6 +575,39 @@ class ForceCommand:
                 return force * shortest / ramp
         return force
 
+    def unloading_bound_N(self, times_s: Sequence[float], unload_time_s: float) -> FloatArray:
+        """The command at ``times_s``, each decrease spread over the ``unload_time_s`` before it.
+
+        At a segment's end ``e``, where F* falls from ``F*(e-)`` to ``F*(e)``, the profile is
+        lowered to the line ``F*(e) + (F*(e-) - F*(e)) (e - t) / T`` for ``e - T <= t < e``
+        (where that is lower; rises are kept as they are): a plan kept under it unloads ahead of
+        a step down instead of having to drop the whole force at once.
+
+        Args:
+            times_s: Times, s.
+            unload_time_s: ``T``, s (> 0).
+
+        Returns:
+            The profile at the times, N, shape (len(times_s),) (a new array).
+        """
+        out = np.fromiter(map(self.magnitude_N, times_s), float, len(times_s))
+        if not self._ends or len(out) == 0:
+            return out
+        first, last = min(times_s), max(times_s) + unload_time_s
+        for end, before in zip(self._ends, self._forces, strict=True):
+            if end <= first or end > last:
+                continue  # past, or too far ahead to lower any of the times
+            after = self.magnitude_N(end)
+            if after >= before:
+                continue
+            rate = (before - after) / unload_time_s
+            for i, t in enumerate(times_s):
+                if t < end:
+                    lowered = after + rate * (end - t)
+                    if lowered < out[i]:
+                        out[i] = lowered
+        return out
+
     def vector_world(self, t_s: float) -> FloatArray:
         """Commanded force vector ``magnitude_N(t_s) * direction_world``.
 

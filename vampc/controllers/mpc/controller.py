@@ -145,6 +145,15 @@ class MPCControllerParams(MPCProgrammeParams):
             below ``force_tolerance_N``). Not in the paper: like ``torque_margin_Nm``, a margin for
             what happens between MPC updates (the 1 kHz loop, the disturbance observer), so that
             the true force stays under ``F* + delta_f``.
+        force_unload_time_s: T_u: ahead of each decrease of F* (a segment's end) the force
+            rows bound the line from the force before to the force after over the last T_u of
+            the segment, where that is lower than F*
+            (:meth:`~vampc.model.references.ForceCommand.unloading_bound_N`), s (> 0), or None
+            for the command as it is. Not in the paper: at a step down of F* the plan must
+            otherwise drop the whole force between two sub-steps, which the hard stage cannot
+            (the elastic QP then took 4.4 ms of ProxSuite at the paper case's 4 s step); the
+            true force must fall under ``F* + delta_f`` at the step anyway. The force reference
+            follows the same profile one prediction interval ahead (the tool lags it).
         feature_offset_time_constant_s: The MPC starts from the feature model at the measured
             joints plus the camera-model offset ``s_frame - s(q_frame)`` low-passed with this
             time constant over the frames (:func:`feature_offset_step_px`), s (>= 0; 0: the last
@@ -175,6 +184,7 @@ class MPCControllerParams(MPCProgrammeParams):
     contact_feedforward_margin_N: NonNegativeNum = 0.5
     feature_offset_time_constant_s: NonNegativeNum = 0.3
     force_margin_N: NonNegativeNum = 0.2
+    force_unload_time_s: PositiveNum | None = 0.2
     sqp: SQPSettings = SQPSettings()
     disturbance_observer: DisturbanceObserverParams | None = DisturbanceObserverParams()
 
@@ -422,7 +432,12 @@ class MPCController(Controller):
             else None
         )
         self.force_reference = (
-            ForceReference(context, p.force_reference)
+            ForceReference(
+                context,
+                p.force_reference,
+                unload_time_s=p.force_unload_time_s,
+                unload_lead_s=p.prediction_dt_s,
+            )
             if p.admittance is not None and p.force_reference is not None
             else None
         )
@@ -673,7 +688,11 @@ class MPCController(Controller):
         else:
             reference = np.array([ctx.desired_features_at(ti) for ti in times[:n_p]])
         reference += offset
-        bounds = np.fromiter(map(ctx.force_command.magnitude_N, times), float, len(times))
+        if p.force_unload_time_s is None:
+            bounds = np.fromiter(map(ctx.force_command.magnitude_N, times), float, len(times))
+        else:
+            # A step down of F* becomes an unloading ramp the plan can follow.
+            bounds = ctx.force_command.unloading_bound_N(times, p.force_unload_time_s)
         bounds += p.force_tolerance_N - p.force_margin_N
         force_upper, force_upper_sub = bounds[:n_p], bounds[n_p:]
         stage = MPCStage(
