@@ -919,6 +919,7 @@ _ROBUST_FORCE_TOP_LEVEL_KEYS = (
     "contact_feedforward_margin_N",
     "feature_offset_time_constant_s",
     "force_margin_N",
+    "force_unload_time_s",
     "torque_margin_beyond_first_Nm",
     "torque_slack_penalty_per_Nm",
 )
