@@ -31,7 +31,15 @@ from vampc.sweep.runner import (
     run_task,
     start_client,
 )
-from vampc.sweep.spec import SweepPlan, load_sweep, parse_key, run_key, set_key, validate_plan
+from vampc.sweep.spec import (
+    SweepPlan,
+    code_fingerprint,
+    load_sweep,
+    parse_key,
+    run_key,
+    set_key,
+    validate_plan,
+)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PAPER = REPO_ROOT / "scenarios" / "two_link_paper.yaml"
@@ -354,6 +362,17 @@ def test_a_two_worker_local_cluster_gives_the_serial_table(
     again = run_sweep(small_plan, tmp_path, local_client, progress=False)
     assert (again.skipped, again.completed) == (8, 0)
     assert len((tmp_path / ROWS_FILE).read_text().splitlines()) == 8
+    # rows another code made (another fingerprint) are not reused: those runs run again
+    lines = (tmp_path / ROWS_FILE).read_text().splitlines()
+    stale = [json.loads(line) for line in lines[:3]]
+    assert all(row["code"] == code_fingerprint() for row in stale)
+    for row in stale:
+        row["code"] = "0123456789abcdef"
+    fresh = [json.dumps(row) for row in stale] + lines[3:]
+    (tmp_path / ROWS_FILE).write_text("\n".join(fresh) + "\n")
+    third = run_sweep(small_plan, tmp_path, local_client, progress=False)
+    assert (third.skipped, third.completed) == (5, 3)
+    assert comparable(read_results(tmp_path)) == serial_rows
 
 
 def test_a_failed_run_is_a_row_not_an_abort(tmp_path: Path, local_client: Any) -> None:

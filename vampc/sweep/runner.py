@@ -67,6 +67,7 @@ RUN_COLUMNS = (
     "reason",
     "failed_at_s",
     "wall_time_s",
+    "code",
 )
 
 
@@ -79,11 +80,13 @@ class RunTask:
         scenario_path: The base scenario file (absolute; relative URDF paths resolve from it).
         log_dir: Folder to write ``trajectory.csv`` and ``scenario.yaml`` into (``--keep-logs``),
             or None.
+        code: The plan's code fingerprint, recorded in the row.
     """
 
     run: Run
     scenario_path: str
     log_dir: str | None = None
+    code: str = ""
 
     @classmethod
     def of(cls, run: Run, plan: SweepPlan, log_root: Path | None) -> RunTask:
@@ -92,6 +95,7 @@ class RunTask:
             run=run,
             scenario_path=str(plan.scenario_path),
             log_dir=None if log_root is None else str(log_root.resolve() / run.key),
+            code=plan.code,
         )
 
 
@@ -100,7 +104,7 @@ def _head(task: RunTask) -> dict[str, Any]:
     head: dict[str, Any] = {"key": run.key, "controller": run.controller, "seed": run.seed}
     if run.case is not None:
         head["case"] = run.case
-    return {**head, **run.params}
+    return {**head, **run.params, "code": task.code}
 
 
 def run_task(task: RunTask) -> dict[str, Any]:
@@ -220,7 +224,7 @@ def write_results(out: Path, plan: SweepPlan, rows: dict[str, dict[str, Any]]) -
     the plan's order.
 
     Columns: key, controller, seed, case (only with cases), the varied keys, status, reason,
-    failed_at_s, wall_time_s, then the metrics
+    failed_at_s, wall_time_s, code (the code fingerprint), then the metrics
     (the union over the rows; a metric a row lacks is null).
 
     Returns:
@@ -231,7 +235,7 @@ def write_results(out: Path, plan: SweepPlan, rows: dict[str, dict[str, Any]]) -
 
     selected = [rows[r.key] for r in plan.runs if r.key in rows]
     head = ["key", "controller", "seed", *(["case"] if plan.spec.cases else [])]
-    names = [*head, *plan.axes, "status", "reason", "failed_at_s", "wall_time_s"]
+    names = [*head, *plan.axes, "status", "reason", "failed_at_s", "wall_time_s", "code"]
     for row in selected:
         names += [c for c in row if c not in names]
     names = list(dict.fromkeys(names))  # a varied key named like a run column appears once
@@ -351,6 +355,10 @@ def run_sweep(
 ) -> SweepOutcome:
     """Run the sweep's runs not yet done in ``out`` on ``client``; keep one row per run.
 
+    A run is done if ``out`` has a row of its key, completed or failed, made by this code (the
+    row's ``code``, :func:`~vampc.sweep.spec.code_fingerprint`): after a change of vampc's code
+    every run is run again (the earlier rows stay in ``rows.jsonl``).
+
     Args:
         plan: The sweep (validated: :func:`~vampc.sweep.spec.validate_plan`).
         out: The output folder (created; the caller holds :func:`lock_folder`).
@@ -374,7 +382,13 @@ def run_sweep(
     out.mkdir(parents=True, exist_ok=True)
     rows = load_rows(out)
     plan_keys = {r.key for r in plan.runs}
-    done = {k for k, r in rows.items() if k in plan_keys and r.get("status") in DONE_STATUSES}
+    code = plan.code
+    # A row is reused only if this code made it (rows of other code stay in rows.jsonl).
+    done = {
+        k
+        for k, r in rows.items()
+        if k in plan_keys and r.get("status") in DONE_STATUSES and r.get("code") == code
+    }
     log_root = out / "runs" if keep_logs else None
     tasks = {r.key: RunTask.of(r, plan, log_root) for r in plan.runs if r.key not in done}
     counts = {"completed": 0, "failed": 0, "lost": 0}

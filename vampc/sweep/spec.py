@@ -50,6 +50,7 @@ __all__ = [
     "Run",
     "SweepFile",
     "SweepPlan",
+    "code_fingerprint",
     "expand",
     "load_sweep",
     "parse_key",
@@ -294,6 +295,8 @@ class SweepPlan:
         rules: The rules, in the file's order.
         runs: Every run, in expansion order (keys unique).
         case_rules: Case name -> its own rules by metric (the cases' ``rules``).
+        code: The fingerprint of the code that expanded it (:func:`code_fingerprint`): each
+            row records it, and a resumed sweep reuses only the rows of the same code.
     """
 
     file: Path
@@ -305,6 +308,7 @@ class SweepPlan:
     rules: tuple[Rule, ...]
     runs: tuple[Run, ...]
     case_rules: dict[str, dict[str, Rule]] = dataclasses.field(default_factory=dict)
+    code: str = dataclasses.field(default_factory=lambda: code_fingerprint())
 
     def rule_for(self, rule: Rule, case: str | None) -> Rule:
         """The rule that judges a run of ``case`` on ``rule``'s metric: the case's own, if it
@@ -380,6 +384,23 @@ def _format_path(path: Sequence[str | int]) -> str:
     for part in path:
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else part)
     return out
+
+
+def code_fingerprint() -> str:
+    """A fingerprint of the code that runs the sweep: the first 16 hex digits of the SHA-256 of
+    every ``.py`` file of the ``vampc`` package (relative path and bytes, in path order).
+
+    A sweep resumed into a folder reuses a run's row only if the same code made it: a run's key
+    says what was run, the fingerprint with what.
+    """
+    root = Path(__file__).resolve().parent.parent
+    digest = hashlib.sha256()
+    for file in sorted(root.rglob("*.py")):
+        digest.update(file.relative_to(root).as_posix().encode("utf-8"))
+        digest.update(b"\0")
+        digest.update(file.read_bytes())
+        digest.update(b"\0")
+    return digest.hexdigest()[:16]
 
 
 def run_key(mapping: dict[str, Any], controller: str) -> str:
