@@ -9,6 +9,8 @@ failed after it started (its partial log and ``metrics.json`` with ``"status": "
 written) or an internal error (one line pointing to ``--debug``); 2 bad input, found before
 anything runs (a :class:`~vampc.errors.VampcError`: one line naming the file, the key and the
 fix); 130 interrupted (SIGINT/SIGTERM; the partial log is written, ``"status": "interrupted"``).
+Every command runs NumPy's BLAS on one thread unless ``OPENBLAS_NUM_THREADS`` or
+``OMP_NUM_THREADS`` is set (:func:`vampc.blas_threads.limit_blas_threads`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from vampc.blas_threads import limit_blas_threads
 from vampc.cli import bench, compare, run, sweep, view
 from vampc.cli.common import ArgumentParser, run_command
 
@@ -56,6 +59,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         argv: The arguments (default: ``sys.argv[1:]``).
     """
     args = build_parser().parse_args(argv)
+    # One BLAS thread per process unless the environment chose (vampc/blas_threads.py): the
+    # MPC's small products slowed fivefold by OpenBLAS's threads on a busy machine.
+    limit_blas_threads()
     debug = bool(args.debug or args.debug_top or os.environ.get("VAMPC_DEBUG") == "1")
     return run_command(args.func, args, debug=debug)
 
