@@ -7,6 +7,7 @@ preset iteration times alone set ProxSuite's caps) or advances by a fixed step a
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -120,12 +121,18 @@ def test_the_iteration_estimate_sets_max_iter() -> None:
     assert solver.iteration_caps(1.0) == (1000, solver.max_inner_iterations)
     assert solver.iteration_caps(0.0) == (0, 0)
     preset(solver, outer_ms=0.5, inner_ms=0.125)
-    assert solver.iteration_caps(10.0) == (20, 80)
-    assert solver.iteration_caps(0.375) == (1, 3)  # one outer iteration of 3 inner ones
-    assert solver.iteration_caps(0.1) == (0, 0)  # not one inner iteration
+    # 10 ms: 0.8 * 10 / 0.125 = 64 iterations, less 3 of fixed work: 61 inner iterations in
+    # all; 20 outer ones fit, of floor(61 / 20) = 3 inner ones each (at most 60 <= 61).
+    assert solver.iteration_caps(10.0) == (20, 3)
+    assert solver.iteration_caps(1.0) == (2, 1)  # 6.4 -> 6 - 3 = 3 in all: 2 outer of 1
+    assert solver.iteration_caps(0.625) == (1, 1)  # 4 - 3 = 1 inner iteration
+    assert solver.iteration_caps(0.5) == (0, 0)  # 3.2 -> 3 - 3: not one inner iteration
     assert solver.iteration_caps(1e6) == (1000, solver.max_inner_iterations)  # never above
+    for time_left_ms in (0.7, 1.3, 2.9, 7.7, 31.0, 250.0):
+        outer, inner = solver.iteration_caps(time_left_ms)
+        assert outer * inner <= math.floor(0.8 * time_left_ms / 0.125) - 3  # the bound
     res = solver.solve(small_qp(), deadline_s=10e-3)  # 10 ms left on the frozen clock
-    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (20, 80)
+    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (20, 3)
     assert res.solved and not res.deadline_hit
     # Without a deadline: the configured caps again.
     solver.solve(small_qp())
@@ -152,27 +159,59 @@ def test_a_slow_outer_iteration_estimate_does_not_lock_the_solver_out() -> None:
     clock = StepClock(1e-4)  # each reading 0.1 ms later: the solve measures 0.1 ms
     solver = ProxQPSolver(2, 1, clock=clock)
     preset(solver, outer_ms=4.0, inner_ms=0.125)
-    assert solver.iteration_caps(3.0) == (1, 24)
+    assert solver.iteration_caps(3.0) == (1, 16)  # 0.8 * 3 / 0.125 - 3 inner iterations
     res = solver.solve(small_qp(), deadline_s=clock.t + 3.15e-3)  # 3.05 ms at the solve
     assert res.status != "deadline" and res.iterations > 0 and solver.n_solves == 1
-    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (1, 24)
+    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (1, 16)
     assert solver.outer_iteration_time_ms is not None and solver.outer_iteration_time_ms < 4.0
 
 
 def test_the_iteration_times_are_measured_on_the_clock() -> None:
-    clock = StepClock(1e-3)  # every reading 1 ms later: the solve itself takes 1 ms
+    clock = StepClock(1e-3)  # every reading 1 ms later: the init and the solve take 1 ms each
     solver = ProxQPSolver(2, 1, clock=clock)
     assert solver.iteration_time_ms is None
     res = solver.solve(small_qp(), deadline_s=1.0)
     info = solver.qp.results.info
     assert res.iterations == info.iter > 0
-    assert solver.iteration_time_ms == pytest.approx(1.0 / info.iter)
+    # The init's 1 ms was the prior of this first solve; its own measurement replaces it: the
+    # solve time over its iterations plus the 3 of fixed work.
+    assert solver.iteration_time_ms == pytest.approx(1.0 / (info.iter + 3))
     if info.iter_ext > 0:
         assert solver.outer_iteration_time_ms == pytest.approx(1.0 / info.iter_ext)
     first = solver.iteration_time_ms
     solver.solve(small_qp(), np.array([5.0, 5.0]), deadline_s=clock.t + 1.0)
-    measured = 1.0 / solver.qp.results.info.iter
-    assert solver.iteration_time_ms == pytest.approx(first + 0.25 * (measured - first))
+    measured = 1.0 / (solver.qp.results.info.iter + 3)
+    if measured < first:  # a faster solve moves the estimate by a quarter of the difference
+        assert solver.iteration_time_ms == pytest.approx(first + 0.25 * (measured - first))
+    else:  # a slower one sets it
+        assert solver.iteration_time_ms == pytest.approx(measured)
+    solver.iteration_time_ms = 1e-6  # faster than any solve: the next one's is taken whole
+    solver.solve(small_qp(), np.array([-5.0, 5.0]), deadline_s=clock.t + 1.0)
+    assert solver.iteration_time_ms == pytest.approx(1.0 / (solver.qp.results.info.iter + 3))
+
+
+def test_the_first_solve_under_a_deadline_is_bounded_by_its_init() -> None:
+    # No measurement yet: the init's time (1 ms on this clock) is the time per iteration, so a
+    # first solve with 2 ms left does not run (0.8 * 2 / 1 - 3 < 1), and the refused prior is
+    # dropped, so that it does not lock the solver out.
+    clock = StepClock(1e-3)
+    solver = ProxQPSolver(2, 1, clock=clock)
+    res = solver.solve(small_qp(), deadline_s=clock.t + 3e-3)  # 2 ms left after the init
+    assert res.status == "deadline" and res.iterations == 0 and solver.n_solves == 0
+    assert solver.iteration_time_ms is None
+
+
+def test_a_refused_solve_lowers_the_estimate() -> None:
+    # An estimate that refuses every solve would never be measured again: each refusal moves it
+    # down by a quarter, until a solve fits and runs.
+    solver = ProxQPSolver(2, 1, clock=FrozenClock())
+    preset(solver, outer_ms=1.0)
+    runs = []
+    for _ in range(8):
+        res = solver.solve(small_qp(), deadline_s=3e-3)  # 3 ms: 0.8 * 3 / 1 - 3 < 1 at first
+        runs.append(res.iterations > 0)
+    assert not runs[0] and any(runs)
+    assert solver.iteration_time_ms is not None and solver.iteration_time_ms < 1.0
 
 
 def test_the_default_clock_is_the_threads_cpu_time() -> None:
@@ -215,7 +254,7 @@ def test_the_elastic_stage_does_not_start_after_the_deadline() -> None:
 def test_a_truncated_elastic_stage_reports_the_deadline() -> None:
     qp = conflicting_soft_qp(FrozenClock())
     preset(qp.elastic_solver, outer_ms=1.0)
-    res = qp.solve(force_elastic=True, deadline_s=1.5e-3)  # one outer iteration, then cut
+    res = qp.solve(force_elastic=True, deadline_s=5e-3)  # 0.8 * 5 - 3: one outer iteration
     assert qp.elastic_solver.qp.settings.max_iter == 1
     assert res.deadline_hit and res.elastic and res.status == "deadline"
     assert np.all(res.row_slack >= 0.0)
@@ -238,8 +277,9 @@ def test_a_truncated_qp_returns_its_iterate_when_it_meets_the_hard_rows(
     stage = make_stage(ctx)
     for mode in ("rti", "sqp"):
         solver = SQPSolver(ctx, PROGRAMME, mode=mode, deadline_ms=5.0, clock=FrozenClock())
-        # 5 ms on a frozen clock at 0.8 ms per iteration: 6 outer, 6 inner iterations.
-        preset(solver.qp.hard_solver, outer_ms=0.8)
+        # 5 ms on a frozen clock at 0.8 ms per outer and 0.1 ms per inner iteration: 6 outer
+        # of floor((floor(0.8 * 5 / 0.1) - 3) / 6) = 6 inner iterations.
+        preset(solver.qp.hard_solver, outer_ms=0.8, inner_ms=0.1)
         sol = solver.solve(stage)
         assert solver.qp.hard_solver.qp.settings.max_iter == 6
         assert sol.status == "deadline" and sol.deadline_hit and not sol.converged
@@ -268,6 +308,7 @@ def test_sqp_mode_returns_its_current_guess(ctx: ControllerContext) -> None:
         solver = SQPSolver(
             ctx, PROGRAMME, mode="sqp", deadline_ms=deadline_ms, clock=StepClock(1e-3)
         )
+        preset(solver.qp.hard_solver, outer_ms=1e-3)  # measured fast: the first QP runs whole
         sol = solver.solve(stage)
         assert sol.status == "deadline" and sol.deadline_plan == "sqp_guess"
         assert sol.sqp_iterations == qps and len(solver.step_norms) == 1
@@ -288,7 +329,7 @@ def test_a_truncated_elastic_stage_returns_a_hard_feasible_plan(
     for outer_iterations in (1, 2):
         solver = SQPSolver(elastic_ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
         per = 5.0 / outer_iterations
-        preset(solver.qp.elastic_solver, outer_ms=per, inner_ms=per / 4)
+        preset(solver.qp.elastic_solver, outer_ms=per, inner_ms=0.1)
         sol = solver.solve(stage, guess)
         assert solver.qp.elastic_solver.n_solves == 1
         assert solver.qp.elastic_solver.qp.settings.max_iter == outer_iterations
@@ -398,11 +439,18 @@ def test_a_bad_value_in_a_scenario_names_the_key(write_scenario) -> None:
 def test_the_work_after_the_qp_is_reserved_from_its_budget(ctx: ControllerContext) -> None:
     stage = make_stage(ctx)
     # 0.1 ms per clock reading: the step reads the clock once after its QP's end and once at its
-    # return, so the measured work after the QP is 0.1 ms, averaged with weight 1/4.
+    # return, so the measured work after the QP is 0.1 ms: the first measurement, taken whole
+    # (it replaces the prior, the work before the QP).
     solver = SQPSolver(ctx, PROGRAMME, deadline_ms=1e3, clock=StepClock(1e-4))
     assert solver.after_qp_ms == 0.0
     solver.solve(stage)
-    assert solver.after_qp_ms == pytest.approx(0.25 * 0.1)
+    assert solver.after_qp_ms == pytest.approx(0.1)
+    solver.after_qp_ms = 0.5  # slower than the next step's: moved down by a quarter
+    solver.solve(stage)
+    assert solver.after_qp_ms == pytest.approx(0.5 + 0.25 * (0.1 - 0.5))
+    solver.after_qp_ms = 0.01  # faster: the next step's is taken whole
+    solver.solve(stage)
+    assert solver.after_qp_ms == pytest.approx(0.1)
     assert solver._qp_deadline(1.0) == pytest.approx(1.0 - 1e-3 * solver.after_qp_ms)
     assert solver._qp_deadline(None) is None
     free = SQPSolver(ctx, PROGRAMME, deadline_ms=None, clock=StepClock(1e-4))

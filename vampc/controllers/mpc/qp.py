@@ -138,8 +138,19 @@ _RHO_INITIAL = 1e-9
 #: it leaves out the time the OS gives other processes, so that the budget bounds the solver's
 #: own work and the closed loop does not depend on the machine's load.
 DEADLINE_CLOCK: Callable[[], float] = time.thread_time
-# Weight of the newest measurement in ProxQPSolver.iteration_time_ms (exponential average).
+# Weight of a faster newest measurement in ProxQPSolver.iteration_time_ms (a slower one is taken
+# whole: the estimate is the slowest recent iteration, decaying towards faster ones).
 _ITERATION_TIME_WEIGHT = 0.25
+# ProxSuite's fixed work per solve (the warm start's factorisation, residuals, the result), in
+# inner iterations: fitted on the UR5's N = 20 hard stage (114 x 564; 101 solves, 2-111 inner
+# iterations), solve time 0.44 ms + 0.142 ms per inner iteration, about three of them. The time
+# per iteration is measured as solve time / (iterations + this), so that a short solve (its
+# fixed work spread over one or two iterations) and a long one give the same estimate.
+_FIXED_ITERATIONS = 3
+# Share of the time left that a solve under a deadline plans its iterations for: one solve's
+# time per iteration exceeded the slowest recent one by up to 20 % (two-link and UR5 at N = 20,
+# 2-core machine shared with other work: caches, clock frequency).
+_TIME_SHARE = 0.8
 
 _STATUS_NAMES = {
     proxqp.PROXQP_SOLVED: "solved",
@@ -249,14 +260,20 @@ def _rows(index: NDArray[np.intp]) -> slice | NDArray[np.intp]:
 
 def _fit(time_left_ms: float, per_iteration_ms: float | None, cap: int) -> int:
     """How many iterations of ``per_iteration_ms`` fit in ``time_left_ms``, at most ``cap``."""
-    if per_iteration_ms is None or per_iteration_ms * cap <= time_left_ms:
+    if not per_iteration_ms or per_iteration_ms * cap <= time_left_ms:
         return cap
     return min(cap, math.floor(time_left_ms / per_iteration_ms))
 
 
-def _average(previous: float | None, measured: float) -> float:
-    """The exponential average of the iteration times, with ``measured`` the newest, ms."""
-    if previous is None:
+def _slowest_recent(previous: float | None, measured: float) -> float:
+    """The conservative iteration-time estimate after a solve that measured ``measured``, ms.
+
+    A slower measurement is taken as it is, a faster one moves the estimate by a quarter of the
+    difference (an exponential average), so that the estimate is about the slowest iteration of
+    the last few solves: caps from an average let the slower half of the solves overrun their
+    budget (two-link at N = 20: steps of 15.7 ms in a 5 ms budget).
+    """
+    if previous is None or measured >= previous:
         return measured
     return previous + _ITERATION_TIME_WEIGHT * (measured - previous)
 
@@ -280,10 +297,13 @@ class ProxQPSolver:
         max_iterations: The configured cap of ``settings.max_iter`` (outer iterations).
         max_inner_iterations: The configured cap of ``settings.max_iter_in`` (inner iterations
             per outer one, ProxSuite's default).
-        iteration_time_ms: Measured wall time per ProxSuite iteration (the inner iterations
-            ProxSuite counts, :attr:`QPResult.iterations`; ``solve`` only, without ``update``),
-            ms: an exponential average over the solves (weight 0.25 on the newest), None before
-            the first solve that iterated. Settable (a prior before the first measurement).
+        iteration_time_ms: Measured time per ProxSuite iteration on :attr:`clock` (the inner
+            iterations ProxSuite counts, :attr:`QPResult.iterations`, plus its fixed work per
+            solve counted as :data:`_FIXED_ITERATIONS` more; ``solve`` only, without
+            ``update``), ms: the slowest of the recent solves (a slower solve sets it, a
+            faster one moves it by a quarter of the difference); before the first solve
+            with a deadline, the time of the first ``init`` / ``update`` under one (a prior of
+            about one iteration); None before either. Settable (a prior).
         outer_iteration_time_ms: The same per outer iteration (ProxSuite's ``iter_ext``, each
             of one or more inner iterations), ms; None before the first solve that took one.
     """
@@ -328,6 +348,7 @@ class ProxQPSolver:
         self.clock = clock
         self.iteration_time_ms: float | None = None
         self.outer_iteration_time_ms: float | None = None
+        self._measured = False  # iteration_time_ms from a solve (else a prior, or None)
         self._initialised = False
         self._x_previous = np.zeros(self.n_variables)
         self.n_solves = 0
@@ -339,30 +360,37 @@ class ProxQPSolver:
     def iteration_caps(self, time_left_ms: float) -> tuple[int, int]:
         """``(max_iter, max_iter_in)`` for a solve that must end within ``time_left_ms``, ms.
 
-        ``max_iter`` (outer iterations) is ``floor(time_left_ms / outer_iteration_time_ms)``
-        (:attr:`iteration_time_ms` until an outer iteration is measured: each takes at least one
-        inner iteration), ``max_iter_in`` (inner iterations per outer one) is
-        ``floor(time_left_ms / iteration_time_ms)``, each never more than its configured cap
+        ProxSuite counts no time: ``max_iter`` bounds its outer iterations and ``max_iter_in``
+        the inner iterations of each, so a solve may take ``max_iter * max_iter_in`` inner
+        iterations. The caps keep that product within the inner iterations that fit,
+        ``B = floor(0.8 time_left_ms / iteration_time_ms) - _FIXED_ITERATIONS`` (the fixed
+        work of the solve counted as iterations; 0.8: a solve's iterations were up to 20 %
+        slower than the slowest recent ones): ``max_iter`` is
+        ``floor(time_left_ms / outer_iteration_time_ms)`` (:attr:`iteration_time_ms` until an
+        outer iteration is measured), at least 1 and at most ``B``, ``max_iter_in`` is
+        ``floor(B / max_iter)``; each never more than its configured cap
         (:attr:`max_iterations`, :attr:`max_inner_iterations`), both caps while nothing is
-        measured; ``(0, 0)`` when the time is up or not one inner iteration fits. The estimates
-        are averages: a solve whose iterations are slower than usual may overrun by that much.
+        measured; ``(0, 0)`` when the time is up or ``B < 1``. The estimates are the slowest
+        recent iterations: a solve whose iterations are slower still may overrun by that much.
 
         ``max_iter`` is at least 1 whenever one inner iteration fits: the time of an outer
         iteration varies tenfold (a cold or badly warm-started solve spends tens of inner
         iterations in each, a warm one one or two), and the estimate is only updated by a solve
         that runs, so a cap of 0 from one slow solve would refuse every later solve whose time
         left is below that estimate (at N = 20 on the UR5, 50 of 51 steps "not run" after a
-        first solve of 5 outer iterations in 23 ms). One outer iteration of at most
-        ``max_iter_in`` inner ones stays within the time left by the inner estimate.
+        first solve of 5 outer iterations in 23 ms).
         """
         if time_left_ms <= 0.0:
             return 0, 0
         inner = self.iteration_time_ms
-        outer = self.outer_iteration_time_ms or inner
-        max_iter_in = _fit(time_left_ms, inner, self.max_inner_iterations)
-        if max_iter_in == 0:
+        if not inner:
+            return self.max_iterations, self.max_inner_iterations
+        budget = math.floor(_TIME_SHARE * time_left_ms / inner) - _FIXED_ITERATIONS
+        if budget < 1:
             return 0, 0
-        return max(1, _fit(time_left_ms, outer, self.max_iterations)), max_iter_in
+        outer = self.outer_iteration_time_ms or inner
+        max_iter = max(1, min(_fit(time_left_ms, outer, self.max_iterations), budget))
+        return max_iter, min(self.max_inner_iterations, budget // max_iter)
 
     def solve(
         self, problem: QPProblem, x0: FloatArray | None = None, *, deadline_s: float | None = None
@@ -400,6 +428,8 @@ class ProxQPSolver:
         qp = self.qp
         start = time.perf_counter()
         try:
+            prior = deadline_s is not None and self.iteration_time_ms is None
+            setup_start = self.clock() if prior else 0.0
             if not self._initialised:
                 qp.init(
                     problem.H, problem.g, None, None, problem.C, problem.l, problem.u,
@@ -419,8 +449,15 @@ class ProxQPSolver:
                 max_iter, max_iter_in = self.max_iterations, self.max_inner_iterations
             else:
                 solve_start = self.clock()
+                if prior:
+                    # Before the first measurement, the init / update's time as the time per
+                    # iteration (one factorisation, about one iteration; more for the cold
+                    # init), so that the first solve is bounded too: the UR5's cold start
+                    # took 23 ms at N = 20. Replaced, not kept, by the first measurement.
+                    self.iteration_time_ms = 1e3 * (solve_start - setup_start) or None
                 max_iter, max_iter_in = self.iteration_caps(1e3 * (deadline_s - solve_start))
                 if max_iter == 0:
+                    self._estimate_not_run(prior)
                     return self._not_run(x0, start)
             settings = qp.settings
             settings.max_iter = max_iter
@@ -453,12 +490,36 @@ class ProxQPSolver:
             and (max_iter < self.max_iterations or max_iter_in < self.max_inner_iterations),
         )
 
+    def _estimate_not_run(self, prior: bool) -> None:
+        """The estimates after a solve refused for want of time.
+
+        The estimates are only measured by solves that run, so an estimate that refuses every
+        solve would never come down (lock-out): a refused prior is dropped (the next solve takes
+        its own, from a cheaper ``update``; the cold ``init``'s was 2.1 ms on the UR5 at N = 20,
+        above the whole QP budget), a measured estimate moves down by the weight of a faster
+        measurement (:func:`_slowest_recent`), until a solve runs and measures again.
+        """
+        if prior:
+            self.iteration_time_ms = None
+            self._measured = False
+            return
+        keep = 1.0 - _ITERATION_TIME_WEIGHT
+        if self.iteration_time_ms is not None:
+            self.iteration_time_ms *= keep
+        if self.outer_iteration_time_ms is not None:
+            self.outer_iteration_time_ms *= keep
+
     def _measure(self, solve_ms: float, iterations: int, outer_iterations: int) -> None:
-        """Update the iteration-time averages with one solve (ms on :attr:`clock`)."""
+        """Update the iteration-time estimates with one solve (ms on :attr:`clock`)."""
+        if not self._measured:  # the prior (or nothing) before: replaced
+            self.iteration_time_ms = None
+            self._measured = iterations > 0
         if iterations > 0:
-            self.iteration_time_ms = _average(self.iteration_time_ms, solve_ms / iterations)
+            self.iteration_time_ms = _slowest_recent(
+                self.iteration_time_ms, solve_ms / (iterations + _FIXED_ITERATIONS)
+            )
         if outer_iterations > 0:
-            self.outer_iteration_time_ms = _average(
+            self.outer_iteration_time_ms = _slowest_recent(
                 self.outer_iteration_time_ms, solve_ms / outer_iterations
             )
 

@@ -65,7 +65,7 @@ __all__ = ["DEADLINE_CLOCKS", "SQPSolver"]
 
 FloatArray = NDArray[np.float64]
 
-# Weight of the newest measurement in SQPSolver.after_qp_ms (exponential average).
+# Weight of a faster newest measurement in SQPSolver.after_qp_ms (a slower one is taken whole).
 _AFTER_QP_WEIGHT = 0.25
 #: The clocks ``SQPSettings.deadline_clock`` names, s.
 DEADLINE_CLOCKS: dict[str, Callable[[], float]] = {
@@ -175,9 +175,12 @@ class SQPSolver:
         )
         self.clock = clock
         #: Measured time from the end of the RTI step's QP to the step's return (the solution),
-        #: ms on :attr:`clock` (exponential average); reserved from the QP's share of the
-        #: deadline (docs/mpc.md, "Deadline").
+        #: ms on :attr:`clock`: the slowest of the recent steps (a slower step sets it, a faster
+        #: one moves it by a quarter of the difference); before the first step with a deadline
+        #: measures it, that step's work before its QP (the linearisation, a larger piece) as a
+        #: prior. Reserved from the QP's share of the deadline (docs/mpc.md, "Deadline").
         self.after_qp_ms = 0.0
+        self._after_qp_measured = False
         self.qp.box_lower[:] = self._box_lower
         self.qp.box_upper[:] = self._box_upper
         self._lin = p.allocate()
@@ -388,6 +391,7 @@ class SQPSolver:
             deadline: The time (on :attr:`clock`) by which the step must return, or None.
         """
         p = self.predictor
+        prior_start = self.clock() if deadline is not None and not self._after_qp_measured else 0.0
         p.set_stage(stage)
         u = self._initial_plan(initial_guess)
         lin = p.linearise(u, self._lin)
@@ -395,13 +399,20 @@ class SQPSolver:
         res: SoftQPResult | None = None
         if deadline is None or self.clock() < deadline:
             self._build_qp(lin, stage)
+            if deadline is not None and not self._after_qp_measured:
+                self.after_qp_ms = 1e3 * (self.clock() - prior_start)
             res = self.qp.solve(initial_u=lin.u_flat, deadline_s=self._qp_deadline(deadline))
         if deadline is None or res is None:
             return self._rti_solution(lin, stage, u, res, start)
         qp_end = self.clock()
         solution = self._rti_solution(lin, stage, u, res, start)
         # The work after the QP, reserved from the next steps' QP budgets (_qp_deadline).
-        self.after_qp_ms += _AFTER_QP_WEIGHT * (1e3 * (self.clock() - qp_end) - self.after_qp_ms)
+        measured = 1e3 * (self.clock() - qp_end)
+        if not self._after_qp_measured or measured >= self.after_qp_ms:
+            self.after_qp_ms = measured
+        else:
+            self.after_qp_ms += _AFTER_QP_WEIGHT * (measured - self.after_qp_ms)
+        self._after_qp_measured = True
         return solution
 
     def _qp_deadline(self, deadline: float | None) -> float | None:
