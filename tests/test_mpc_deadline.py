@@ -121,18 +121,19 @@ def test_the_iteration_estimate_sets_max_iter() -> None:
     assert solver.iteration_caps(1.0) == (1000, solver.max_inner_iterations)
     assert solver.iteration_caps(0.0) == (0, 0)
     preset(solver, outer_ms=0.5, inner_ms=0.125)
-    # 10 ms: 0.8 * 10 / 0.125 = 64 iterations, less 3 of fixed work: 61 inner iterations in
-    # all; 20 outer ones fit, of floor(61 / 20) = 3 inner ones each (at most 60 <= 61).
-    assert solver.iteration_caps(10.0) == (20, 3)
-    assert solver.iteration_caps(1.0) == (2, 1)  # 6.4 -> 6 - 3 = 3 in all: 2 outer of 1
-    assert solver.iteration_caps(0.625) == (1, 1)  # 4 - 3 = 1 inner iteration
-    assert solver.iteration_caps(0.5) == (0, 0)  # 3.2 -> 3 - 3: not one inner iteration
+    # 10 ms: 0.8 * 10 / 0.125 = 64 iterations, less 3 of fixed work: 61 counted iterations;
+    # 16 outer ones fit in 8 ms, of floor(61 / 16) - 1 = 2 inner ones each (an outer iteration
+    # cut at max_iter_in counts max_iter_in + 1: 16 * 3 = 48 <= 61).
+    assert solver.iteration_caps(10.0) == (16, 2)
+    assert solver.iteration_caps(1.0) == (1, 2)  # 6.4 -> 6 - 3 = 3: one outer of 2 (+1)
+    assert solver.iteration_caps(0.875) == (1, 1)  # 5.6 -> 5 - 3 = 2
+    assert solver.iteration_caps(0.75) == (0, 0)  # 4.8 -> 4 - 3 = 1: not one inner iteration
     assert solver.iteration_caps(1e6) == (1000, solver.max_inner_iterations)  # never above
-    for time_left_ms in (0.7, 1.3, 2.9, 7.7, 31.0, 250.0):
+    for time_left_ms in (0.9, 1.3, 2.9, 7.7, 31.0, 250.0):
         outer, inner = solver.iteration_caps(time_left_ms)
-        assert outer * inner <= math.floor(0.8 * time_left_ms / 0.125) - 3  # the bound
+        assert outer * (inner + 1) <= math.floor(0.8 * time_left_ms / 0.125) - 3  # the bound
     res = solver.solve(small_qp(), deadline_s=10e-3)  # 10 ms left on the frozen clock
-    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (20, 3)
+    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (16, 2)
     assert res.solved and not res.deadline_hit
     # Without a deadline: the configured caps again.
     solver.solve(small_qp())
@@ -159,10 +160,10 @@ def test_a_slow_outer_iteration_estimate_does_not_lock_the_solver_out() -> None:
     clock = StepClock(1e-4)  # each reading 0.1 ms later: the solve measures 0.1 ms
     solver = ProxQPSolver(2, 1, clock=clock)
     preset(solver, outer_ms=4.0, inner_ms=0.125)
-    assert solver.iteration_caps(3.0) == (1, 16)  # 0.8 * 3 / 0.125 - 3 inner iterations
+    assert solver.iteration_caps(3.0) == (1, 15)  # 0.8 * 3 / 0.125 - 3 = 16 counted, 15 (+1)
     res = solver.solve(small_qp(), deadline_s=clock.t + 3.15e-3)  # 3.05 ms at the solve
     assert res.status != "deadline" and res.iterations > 0 and solver.n_solves == 1
-    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (1, 16)
+    assert (solver.qp.settings.max_iter, solver.qp.settings.max_iter_in) == (1, 15)
     assert solver.outer_iteration_time_ms is not None and solver.outer_iteration_time_ms < 4.0
 
 
@@ -192,7 +193,7 @@ def test_the_iteration_times_are_measured_on_the_clock() -> None:
 
 def test_the_first_solve_under_a_deadline_is_bounded_by_its_init() -> None:
     # No measurement yet: the init's time (1 ms on this clock) is the time per iteration, so a
-    # first solve with 2 ms left does not run (0.8 * 2 / 1 - 3 < 1), and the refused prior is
+    # first solve with 2 ms left does not run (0.8 * 2 / 1 - 3 < 2), and the refused prior is
     # dropped, so that it does not lock the solver out.
     clock = StepClock(1e-3)
     solver = ProxQPSolver(2, 1, clock=clock)
@@ -208,7 +209,7 @@ def test_a_refused_solve_lowers_the_estimate() -> None:
     preset(solver, outer_ms=1.0)
     runs = []
     for _ in range(8):
-        res = solver.solve(small_qp(), deadline_s=3e-3)  # 3 ms: 0.8 * 3 / 1 - 3 < 1 at first
+        res = solver.solve(small_qp(), deadline_s=3e-3)  # 3 ms: 0.8 * 3 / 1 - 3 < 2 at first
         runs.append(res.iterations > 0)
     assert not runs[0] and any(runs)
     assert solver.iteration_time_ms is not None and solver.iteration_time_ms < 1.0
@@ -254,7 +255,7 @@ def test_the_elastic_stage_does_not_start_after_the_deadline() -> None:
 def test_a_truncated_elastic_stage_reports_the_deadline() -> None:
     qp = conflicting_soft_qp(FrozenClock())
     preset(qp.elastic_solver, outer_ms=1.0)
-    res = qp.solve(force_elastic=True, deadline_s=5e-3)  # 0.8 * 5 - 3: one outer iteration
+    res = qp.solve(force_elastic=True, deadline_s=6.5e-3)  # 0.8 * 6.5 - 3 = 2: one of 1 (+1)
     assert qp.elastic_solver.qp.settings.max_iter == 1
     assert res.deadline_hit and res.elastic and res.status == "deadline"
     assert np.all(res.row_slack >= 0.0)
@@ -277,11 +278,11 @@ def test_a_truncated_qp_returns_its_iterate_when_it_meets_the_hard_rows(
     stage = make_stage(ctx)
     for mode in ("rti", "sqp"):
         solver = SQPSolver(ctx, PROGRAMME, mode=mode, deadline_ms=5.0, clock=FrozenClock())
-        # 5 ms on a frozen clock at 0.8 ms per outer and 0.1 ms per inner iteration: 6 outer
-        # of floor((floor(0.8 * 5 / 0.1) - 3) / 6) = 6 inner iterations.
+        # 5 ms on a frozen clock at 0.8 ms per outer and 0.1 ms per inner iteration: 5 outer
+        # (0.8 * 5 / 0.8) of floor((0.8 * 5 / 0.1 - 3) / 5) - 1 = 6 inner iterations.
         preset(solver.qp.hard_solver, outer_ms=0.8, inner_ms=0.1)
         sol = solver.solve(stage)
-        assert solver.qp.hard_solver.qp.settings.max_iter == 6
+        assert solver.qp.hard_solver.qp.settings.max_iter == 5
         assert sol.status == "deadline" and sol.deadline_hit and not sol.converged
         assert sol.deadline_plan == "qp_iterate"
         assert np.all(np.abs(sol.u) <= 5.0)  # the acceleration box
@@ -329,7 +330,7 @@ def test_a_truncated_elastic_stage_returns_a_hard_feasible_plan(
     for outer_iterations in (1, 2):
         solver = SQPSolver(elastic_ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
         per = 5.0 / outer_iterations
-        preset(solver.qp.elastic_solver, outer_ms=per, inner_ms=0.1)
+        preset(solver.qp.elastic_solver, outer_ms=0.8 * per, inner_ms=0.1)
         sol = solver.solve(stage, guess)
         assert solver.qp.elastic_solver.n_solves == 1
         assert solver.qp.elastic_solver.qp.settings.max_iter == outer_iterations
@@ -462,7 +463,7 @@ def test_a_solve_cut_short_hands_its_progress_to_the_next_call(ctx: ControllerCo
     stage = make_stage(ctx)
     guess = np.full((5, 2), 7.0)  # outside the box: clipped, it misses the torque rows
     solver = SQPSolver(ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
-    preset(solver.qp.hard_solver, outer_ms=1.0)  # 5 outer iterations: cut short
+    preset(solver.qp.hard_solver, outer_ms=1.0, inner_ms=0.2)  # 4 outer of 3 inner: cut short
     sol = solver.solve(stage, guess)
     assert sol.status == "deadline" and sol.deadline_plan == "warm_start"
     # The truncated QP's iterate (clipped to the box), not the returned plan, is where the

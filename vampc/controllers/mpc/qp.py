@@ -361,16 +361,18 @@ class ProxQPSolver:
         """``(max_iter, max_iter_in)`` for a solve that must end within ``time_left_ms``, ms.
 
         ProxSuite counts no time: ``max_iter`` bounds its outer iterations and ``max_iter_in``
-        the inner iterations of each, so a solve may take ``max_iter * max_iter_in`` inner
-        iterations. The caps keep that product within the inner iterations that fit,
-        ``B = floor(0.8 time_left_ms / iteration_time_ms) - _FIXED_ITERATIONS`` (the fixed
-        work of the solve counted as iterations; 0.8: a solve's iterations were up to 20 %
-        slower than the slowest recent ones): ``max_iter`` is
-        ``floor(time_left_ms / outer_iteration_time_ms)`` (:attr:`iteration_time_ms` until an
-        outer iteration is measured), at least 1 and at most ``B``, ``max_iter_in`` is
-        ``floor(B / max_iter)``; each never more than its configured cap
+        the inner iterations of each, and an outer iteration cut at ``max_iter_in`` counts
+        ``max_iter_in + 1`` (ProxSuite's ``info.iter``; the extra one about its own work, the
+        residuals and the refactorisation), so a solve may count ``max_iter * (max_iter_in + 1)``
+        iterations. The caps keep that within the iterations that fit,
+        ``B = floor(0.8 time_left_ms / iteration_time_ms) - _FIXED_ITERATIONS`` (the fixed work
+        of the solve counted as iterations; 0.8: a solve's iterations were up to 20 % slower
+        than the slowest recent ones): ``max_iter`` is
+        ``floor(0.8 time_left_ms / outer_iteration_time_ms)`` (:attr:`iteration_time_ms` until
+        an outer iteration is measured), at least 1 and at most ``B / 2``, ``max_iter_in`` is
+        ``floor(B / max_iter) - 1``; each never more than its configured cap
         (:attr:`max_iterations`, :attr:`max_inner_iterations`), both caps while nothing is
-        measured; ``(0, 0)`` when the time is up or ``B < 1``. The estimates are the slowest
+        measured; ``(0, 0)`` when the time is up or ``B < 2``. The estimates are the slowest
         recent iterations: a solve whose iterations are slower still may overrun by that much.
 
         ``max_iter`` is at least 1 whenever one inner iteration fits: the time of an outer
@@ -385,12 +387,13 @@ class ProxQPSolver:
         inner = self.iteration_time_ms
         if not inner:
             return self.max_iterations, self.max_inner_iterations
-        budget = math.floor(_TIME_SHARE * time_left_ms / inner) - _FIXED_ITERATIONS
-        if budget < 1:
+        share_ms = _TIME_SHARE * time_left_ms
+        budget = math.floor(share_ms / inner) - _FIXED_ITERATIONS
+        if budget < 2:
             return 0, 0
         outer = self.outer_iteration_time_ms or inner
-        max_iter = max(1, min(_fit(time_left_ms, outer, self.max_iterations), budget))
-        return max_iter, min(self.max_inner_iterations, budget // max_iter)
+        max_iter = max(1, min(_fit(share_ms, outer, self.max_iterations), budget // 2))
+        return max_iter, min(self.max_inner_iterations, budget // max_iter - 1)
 
     def solve(
         self, problem: QPProblem, x0: FloatArray | None = None, *, deadline_s: float | None = None
