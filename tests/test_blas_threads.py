@@ -2,21 +2,19 @@
 
 from __future__ import annotations
 
-import ctypes
 import os
 
+import numpy as np  # noqa: F401  (loads the BLAS)
 import pytest
+from threadpoolctl import threadpool_info
 
-from vampc.blas_threads import THREAD_VARIABLES, _openblas_libraries, limit_blas_threads
+from vampc.blas_threads import THREAD_VARIABLES, limit_blas_threads
 
 
 def _bundled_thread_count() -> int | None:
-    """NumPy's bundled OpenBLAS's current thread count, or None without one."""
-    for path in _openblas_libraries():
-        getter = getattr(ctypes.CDLL(path), "scipy_openblas_get_num_threads64_", None)
-        if getter is not None:
-            return int(getter())
-    return None
+    """The thread count of NumPy's BLAS (threadpoolctl's reading), or None without one."""
+    counts = [lib["num_threads"] for lib in threadpool_info() if lib.get("user_api") == "blas"]
+    return counts[0] if counts else None
 
 
 def test_a_thread_count_below_one_is_refused() -> None:
@@ -42,7 +40,7 @@ def test_otherwise_one_thread_here_and_in_child_processes(monkeypatch: pytest.Mo
     for name in THREAD_VARIABLES:
         monkeypatch.delenv(name, raising=False)
     if _bundled_thread_count() is None:
-        pytest.skip("NumPy has no bundled scipy-openblas here")
+        pytest.skip("no BLAS library that threadpoolctl can limit here")
     told = limit_blas_threads(2)
     assert os.environ["OPENBLAS_NUM_THREADS"] == "2"  # child processes
     assert told and _bundled_thread_count() == min(2, os.cpu_count() or 2)

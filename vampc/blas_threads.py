@@ -7,7 +7,8 @@ threads wait for each other: measured on the shared 2-core development machine a
 3-4, ``A^T A`` took 1.7-2.9 ms with OpenBLAS's default threads and 0.18 ms with one, and the
 UR5's N = 20 MPC step had a median of 9.3 ms against 1.8 ms (docs/performance.md, "Issue 10 at
 N = 20"). A controller's process wants one thread per controller; the ``vampc`` command line
-asks for it (:func:`limit_blas_threads`) unless the environment chose a number.
+asks for it (:func:`limit_blas_threads`, through threadpoolctl, which finds the BLAS libraries
+the process loaded: OpenBLAS, MKL, BLIS) unless the environment chose a number.
 
 The results do not depend on it: OpenBLAS splits a product into blocks whose sums are rounded
 the same way whatever the thread count (docs/reliability.md, "Reproducibility": the same
@@ -16,8 +17,6 @@ the same way whatever the thread count (docs/reliability.md, "Reproducibility": 
 
 from __future__ import annotations
 
-import ctypes
-import glob
 import os
 
 __all__ = ["THREAD_VARIABLES", "limit_blas_threads"]
@@ -25,37 +24,21 @@ __all__ = ["THREAD_VARIABLES", "limit_blas_threads"]
 #: Environment variables that choose the BLAS thread count; when one is set it is respected.
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")
 
-# The setter of the thread count in NumPy's bundled OpenBLAS (scipy-openblas, 64-bit integers
-# and plain) and in a system OpenBLAS.
-_SETTERS = (
-    "scipy_openblas_set_num_threads64_",
-    "scipy_openblas_set_num_threads",
-    "openblas_set_num_threads64_",
-    "openblas_set_num_threads",
-)
-
-
-def _openblas_libraries() -> list[str]:
-    """Paths of the OpenBLAS libraries bundled with NumPy (``numpy.libs``), possibly none."""
-    import numpy as np
-
-    site = os.path.dirname(os.path.dirname(os.path.abspath(np.__file__)))
-    return sorted(glob.glob(os.path.join(site, "numpy.libs", "*openblas*")))
-
 
 def limit_blas_threads(n_threads: int = 1) -> bool:
     """Use ``n_threads`` BLAS threads in this process and in the processes it starts.
 
     Does nothing when one of :data:`THREAD_VARIABLES` is set (the user chose). Otherwise sets
     ``OPENBLAS_NUM_THREADS`` for child processes (a Dask worker reads it when it imports NumPy)
-    and calls OpenBLAS's ``set_num_threads`` in NumPy's already loaded library.
+    and limits the BLAS libraries this process has loaded (NumPy's) with
+    ``threadpoolctl.threadpool_limits``.
 
     Args:
         n_threads: Number of BLAS threads, >= 1.
 
     Returns:
-        Whether this process's OpenBLAS was told (False: the environment chose, or NumPy's BLAS
-        is not an OpenBLAS with a known setter; then nothing changed here).
+        Whether a BLAS library of this process was limited (False: the environment chose, or
+        threadpoolctl found none; then nothing changed here).
 
     Raises:
         ValueError: If ``n_threads`` < 1.
@@ -65,17 +48,10 @@ def limit_blas_threads(n_threads: int = 1) -> bool:
     if any(os.environ.get(name) for name in THREAD_VARIABLES):
         return False
     os.environ["OPENBLAS_NUM_THREADS"] = str(n_threads)
-    handles: list[ctypes.CDLL] = []
-    for path in _openblas_libraries():
-        try:
-            handles.append(ctypes.CDLL(path))
-        except OSError:
-            continue
-    handles.append(ctypes.CDLL(None))  # a system OpenBLAS NumPy was linked against
-    for handle in handles:
-        for name in _SETTERS:
-            setter = getattr(handle, name, None)
-            if setter is not None:
-                setter(ctypes.c_int(n_threads))
-                return True
-    return False
+    import numpy  # noqa: F401  (the BLAS to limit is the one NumPy loads)
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    if not any(lib.get("user_api") == "blas" for lib in threadpool_info()):
+        return False
+    threadpool_limits(limits=n_threads, user_api="blas")
+    return True
