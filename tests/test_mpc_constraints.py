@@ -10,12 +10,14 @@ from paper_case import DIRECTION, Q_START, paper_context
 
 from vampc.controllers.mpc.constraints import (
     AccelerationBox,
+    DepthLimits,
     ForceLimit,
     ImageBounds,
     JointLimits,
     TerminalFeature,
     TorqueLimits,
     build_constraints,
+    depths_vary,
     families,
     row_violation,
     torque_row_bounds_Nm,
@@ -247,6 +249,46 @@ def test_joint_limit_rows_are_exactly_linear(setup) -> None:
         JointLimits("position", np.ones(2), np.zeros(2), pred.matrices)
 
 
+def test_depth_rows_are_the_predicted_depths_where_active(setup) -> None:
+    ctx, _prog, pred, stage = setup
+    k = ctx.features.n_points
+    u = np.tile([1.0, -0.5], 5)
+    lin = lin_at(pred, u)
+    depth = lin.depth_m[1:].reshape(-1)
+    # Activation above every predicted depth: all rows active, lower bound Z_min.
+    rows = DepthLimits(0.5 * depth.min(), 2.0 * depth.max(), k, 6, pred.n_u).linearise(lin, stage)
+    assert rows.soft.all() and rows.n_rows == 6 * k
+    np.testing.assert_array_equal(rows.value, depth)
+    np.testing.assert_allclose(rows.lower, 0.5 * depth.min())
+    assert rows.violation().max() == 0.0
+    # Independent check: Z is the third camera coordinate of the tool point at q_6.
+    camera = ctx.features.camera
+    t_wc = camera.transform_camera_to_world()
+    p_w = ctx.robot.ee_position(lin.q[-1])
+    z_expected = t_wc[:3, 2] @ (p_w - t_wc[:3, 3])
+    assert lin.depth_m[-1, 0] == pytest.approx(z_expected, rel=1e-12)
+    # A Z_min above the depth: the rows are violated by Z_min - Z.
+    high = DepthLimits(depth.max() + 0.1, depth.max() + 0.2, k, 6, pred.n_u)
+    np.testing.assert_allclose(high.linearise(lin, stage).violation(), depth.max() + 0.1 - depth)
+
+
+def test_depth_rows_are_empty_above_the_activation_depth(setup) -> None:
+    ctx, _prog, pred, stage = setup
+    k = ctx.features.n_points
+    lin = lin_at(pred, np.zeros(pred.n_u))
+    depth = lin.depth_m[1:].reshape(-1)
+    family = DepthLimits(0.01, 0.5 * depth.min(), k, 6, pred.n_u)
+    rows = family.linearise(lin, stage)
+    assert not rows.jacobian.any() and not rows.value.any()
+    assert np.all(rows.lower == -np.inf) and np.all(rows.upper == np.inf)
+    # Rows active at one guess are emptied again at the next one above the activation depth.
+    wide = DepthLimits(0.01, 2.0 * depth.max(), k, 6, pred.n_u)
+    assert np.isfinite(wide.linearise(lin, stage).lower).all()
+    wide.activation_m = 0.5 * depth.min()
+    rows = wide.linearise(lin, stage)
+    assert not rows.jacobian.any() and np.all(rows.lower == -np.inf)
+
+
 def test_stacks_proposed_and_classical(setup) -> None:
     ctx, prog, pred, _stage = setup
     proposed = families(build_constraints(ctx, prog, pred.matrices))
@@ -258,7 +300,8 @@ def test_stacks_proposed_and_classical(setup) -> None:
         "terminal",
         "joint_position",
         "joint_velocity",
-    ]
+    ]  # no depth rows: the planar arm moves parallel to the image plane (depth 2 m)
+    assert not depths_vary(ctx.features)
     classical = MPCProgramme(torque_limits=False, force_limit=False)
     names = families(build_constraints(ctx, classical, pred.matrices))
     assert "torque" not in names and "force" not in names

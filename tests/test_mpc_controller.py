@@ -605,6 +605,7 @@ def test_the_qp_size_estimate_is_the_size_of_the_qps(
     request: pytest.FixtureRequest, fixture: str, name: str
 ) -> None:
     """dense_qp_size (the memory budget's count, issue 9) is what SoftQP allocates."""
+    from vampc.controllers.mpc.constraints import depths_vary
     from vampc.controllers.mpc.problem import dense_qp_size
     from vampc.sim.loop import build_controller
 
@@ -617,6 +618,7 @@ def test_the_qp_size_estimate_is_the_size_of_the_qps(
         scenario.point_features.dim,
         torque_and_force=controller.torque_and_force,
         first_interval_times=len(params.mpc_times_in_first_interval_s()),
+        depth_rows=depths_vary(scenario.point_features),
     )
     qp = controller.solver.qp
     assert size.hard_variables == qp.n_u

@@ -74,11 +74,19 @@ class FeatureValues(NamedTuple):
         jacobian_px_per_rad: ``J_s = ds/dq``, px/rad, shape (S, 2k, n) (Eq. 5-6), or None.
         drift_px_s2: ``P dq`` of ``s_ddot = J_s ddq + P dq``, px/s^2, shape (S, 2k) (Eq. 8),
             or None.
+        depths_m: The true (unclamped) depths ``Z`` of the points, m, shape (S, k); only with
+            ``min_depth_m`` (:meth:`PointFeatures.evaluate`), else None.
+        depth_jacobian_m_per_rad: ``dZ/dq``, m/rad, shape (S, k, n); only with ``min_depth_m``
+            and ``jacobian``, else None.
+        depth_clamped: True if a depth was below ``min_depth_m`` and clamped to it.
     """
 
     pixels_px: FloatArray
     jacobian_px_per_rad: FloatArray | None
     drift_px_s2: FloatArray | None
+    depths_m: FloatArray | None = None
+    depth_jacobian_m_per_rad: FloatArray | None = None
+    depth_clamped: bool = False
 
 
 #: Points in the camera frame and their time derivatives (the ``cT_e J`` part of Eq. 5):
@@ -240,12 +248,19 @@ class PointFeatures:
         *,
         jacobian: bool = True,
         drift: bool = False,
+        min_depth_m: float | None = None,
     ) -> FeatureValues:
         """The features (and derivatives) at S robot states given by their frame kinematics.
 
         No argument checks (this is the MPC's hot path): the arrays must have the shapes of
         :class:`FrameStates`, with the Jacobians when ``jacobian`` and the twists and
         accelerations when ``drift``.
+
+        With ``min_depth_m`` (the MPC's predicted states, docs/mpc.md "Depth rows"), a depth
+        below it does not raise: Eq. 2 and its derivatives are evaluated with ``Z`` replaced by
+        ``min_depth_m`` at that point (finite pixels and Jacobian, ``depth_clamped`` set), and
+        the true depths and ``dZ/dq`` are returned too. Depths above ``min_depth_m`` are
+        evaluated exactly as without it (bit for bit).
 
         Args:
             points_frame: Kinematics of the frame carrying the points (:attr:`points_frame_id`);
@@ -254,17 +269,20 @@ class PointFeatures:
                 for a fixed camera.
             jacobian: Also compute ``J_s`` (Eq. 5-6).
             drift: Also compute the drift ``P dq`` (Eq. 8); implies ``jacobian``.
+            min_depth_m: Clamp depths below this value (> 0), m, instead of raising; and
+                return the depths and their Jacobian. None: raise for depth <= 0.
 
         Returns:
             The features, new arrays.
 
         Raises:
-            CameraError: If a point is at or behind the camera (depth <= 0; the error's
-                ``depths_m`` holds all depths, flattened state by state, shape (S k,)).
+            CameraError: If a depth is not finite, or (without ``min_depth_m``) a point is at
+                or behind the camera (depth <= 0; the error's ``depths_m`` holds all depths,
+                flattened state by state, shape (S k,)).
         """
         jacobian = jacobian or drift
         cam = self._camera_points(points_frame, mount_frame, jacobian, drift)
-        return self._project(cam)
+        return self._project(cam, min_depth_m)
 
     # -- single-state evaluation ---------------------------------------------------------------
 
@@ -538,13 +556,28 @@ class PointFeatures:
         acc_c = None if acc_p is None else acc_p @ self._r_c
         return p_c, jac_c, vel_c, acc_c
 
-    def _project(self, cam: _CameraPoints) -> FeatureValues:
-        """Eq. 2 and its first and second derivatives applied to the camera-frame points."""
+    def _project(self, cam: _CameraPoints, min_depth_m: float | None = None) -> FeatureValues:
+        """Eq. 2 and its first and second derivatives applied to the camera-frame points.
+
+        With ``min_depth_m``: depths below it are replaced by it (see :meth:`evaluate`).
+        """
         p_c, jac_c, vel, acc = cam
         n_states, k, _ = p_c.shape
         p_xy, z = p_c[..., :2], p_c[..., 2:3]  # (S, k, 2), (S, k, 1)
-        if not z.min() > 0.0:  # also for a NaN depth
-            check_depths(z.reshape(-1))  # raises, naming the depths
+        depths = depth_jac = None
+        clamped = False
+        if min_depth_m is None:
+            if not z.min() > 0.0:  # also for a NaN depth
+                check_depths(z.reshape(-1))  # raises, naming the depths
+        else:
+            depths = z[..., 0].copy()
+            if jac_c is not None:
+                depth_jac = jac_c[..., 2, :].copy()  # dZ/dq (S, k, n)
+            if not z.min() > min_depth_m:  # also for a NaN depth
+                if not np.all(np.isfinite(z)):
+                    check_depths(z.reshape(-1))  # raises, naming the depths
+                z = np.maximum(z, min_depth_m)  # docs/mpc.md, "Depth rows"
+                clamped = True
         # Eq. 2: normalised coordinates x = X/Z, y = Y/Z; u = fx x + cx, v = fy y + cy.
         inv_z = 1.0 / z  # (S, k, 1)
         xy = p_xy * inv_z  # (S, k, 2)
@@ -562,7 +595,9 @@ class PointFeatures:
                 second = (acc[..., :2] - xy * acc[..., 2:3]) * (self._focal * inv_z)
                 second += 2.0 * self._focal * (z_dot / z**3) * (p_xy * z_dot - vel[..., :2] * z)
                 drift = second.reshape(n_states, 2 * k)
-        return FeatureValues(pixels.reshape(n_states, 2 * k), jac, drift)
+        return FeatureValues(
+            pixels.reshape(n_states, 2 * k), jac, drift, depths, depth_jac, clamped
+        )
 
 
 # --------------------------------------------------------------------------------------------

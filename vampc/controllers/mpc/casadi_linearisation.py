@@ -82,7 +82,9 @@ class CasadiPredictor(Predictor):
 
         casadi_robot = CasadiRobotModel.from_robot_model(robot)
         check_same_inertias(robot, casadi_robot, "sqp.linearisation 'casadi'")
-        casadi_features = CasadiPointFeatures.from_point_features(features, casadi_robot)
+        casadi_features = CasadiPointFeatures.from_point_features(
+            features, casadi_robot, min_depth_m=self.min_depth_m
+        )
         self.function = self._build(cs, casadi_robot, casadi_features)
         self._u_in = np.zeros(self.n_u)
         self._direction_in = np.zeros(3)
@@ -97,7 +99,6 @@ class CasadiPredictor(Predictor):
             "phi0": self._phi0_in,
             "stiffness": self._stiffness_in,
         }
-        self._depths = np.zeros((self.horizon_steps + 1, features.n_points))
         self._evaluators: dict[int, tuple[Any, Any, Linearisation]] = {}
 
     def _build(self, cs: Any, robot: CasadiRobotModel, features: CasadiPointFeatures) -> Any:
@@ -161,7 +162,8 @@ class CasadiPredictor(Predictor):
         outputs = {
             "s": cs.densify(rows_of(pixels)),  # out.s[1:]
             "ds_du": jacobian_rows(pixels),  # out.ds_du[1:]
-            "depth": cs.densify(rows_of(depths)),
+            "depth": cs.densify(rows_of(depths)),  # out.depth_m
+            "ddepth_du": jacobian_rows(depths[1:]),  # out.ddepth_du[1:]
             "ee_position_world": cs.densify(rows_of(positions)),
             "phi": cs.densify(phi_col),
             "dphi_du": jacobian_rows(phi),
@@ -192,10 +194,12 @@ class CasadiPredictor(Predictor):
         for i, name in enumerate(_INPUTS):
             buffer.set_arg(i, self._inputs[name].data)
         out.ds_du[0] = 0.0  # S_q,0 = 0: never written
+        out.ddepth_du[0] = 0.0
         targets = {
             "s": out.s[1:],
             "ds_du": out.ds_du[1:],
-            "depth": self._depths,
+            "depth": out.depth_m,
+            "ddepth_du": out.ddepth_du[1:],
             "ee_position_world": out.ee_position_world,
             "phi": out.phi,
             "dphi_du": out.dphi_du,
@@ -221,7 +225,8 @@ class CasadiPredictor(Predictor):
 
         Raises:
             ControllerError: If :meth:`set_stage` has not been called, or the evaluation fails.
-            CameraError: If a predicted feature point falls behind the camera.
+            CameraError: If a feature point is at or behind the camera at the measured state
+                q0 (a predicted depth below ``min_depth_m`` is clamped in the pixels).
         """
         if not self._stage_set:
             raise ControllerError("Predictor.linearise called before set_stage")
@@ -247,8 +252,12 @@ class CasadiPredictor(Predictor):
         evaluate()
         if buffer.ret() != 0:
             raise ControllerError(f"CasadiPredictor: evaluation failed (code {buffer.ret()})")
-        if not self._depths.min() > 0.0:  # also for a NaN depth
-            check_depths(self._depths.reshape(-1))  # raises, naming the depths
+        depths = out.depth_m
+        if not depths[0].min() > 0.0:  # the measured state: the real camera
+            check_depths(depths[0])  # raises, naming the depths
+        if not np.all(np.isfinite(depths)):
+            check_depths(depths.reshape(-1))  # raises, naming the depths
+        out.depth_clamped = bool(depths.min() < self.min_depth_m)
         out.s[0] = self._s0
         if plane is None:
             out.phi[:] = -np.inf

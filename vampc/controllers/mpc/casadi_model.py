@@ -478,6 +478,9 @@ class CasadiPointFeatures:
         mount_frame: Robot frame carrying an eye-in-hand camera.
         transform_camera_to_frame: 4x4 pose of the eye-in-hand camera in ``mount_frame``
             (default identity).
+        min_depth_m: If given, the pixels use ``max(Z, min_depth_m)`` for the depth (the MPC's
+            clamped evaluation of predicted states, docs/mpc.md "Depth rows"); ``depths``
+            stays the true ``Z``.
 
     Raises:
         CameraError: On bad shapes, non-positive focal lengths, or both/neither camera poses.
@@ -497,6 +500,7 @@ class CasadiPointFeatures:
         transform_camera_to_world: npt.ArrayLike | None = None,
         mount_frame: str | None = None,
         transform_camera_to_frame: npt.ArrayLike | None = None,
+        min_depth_m: float | None = None,
     ) -> None:
         cs_ = _casadi()
         if (transform_camera_to_world is None) == (mount_frame is None):
@@ -535,8 +539,10 @@ class CasadiPointFeatures:
         pixels, depths = [], []
         for point_world in points_world:
             x, y, z = cs_.vertsplit(rotation.T @ (point_world - position))  # p_c = R^T (p_w - t)
-            pixels += [fx_px * x / z + cx_px, fy_px * y / z + cy_px]  # Eq. 2
             depths.append(z)
+            if min_depth_m is not None:
+                z = cs_.fmax(z, float(min_depth_m))
+            pixels += [fx_px * x / z + cx_px, fy_px * y / z + cy_px]  # Eq. 2
         s = cs_.vertcat(*pixels)
         self.features: cs.Function = cs_.Function("s", [q], [s], ["q"], ["s"])
         self.depths: cs.Function = cs_.Function("Z", [q], [cs_.vertcat(*depths)], ["q"], ["Z"])
@@ -544,13 +550,14 @@ class CasadiPointFeatures:
 
     @classmethod
     def from_point_features(
-        cls, features: PointFeatures, robot: CasadiRobotModel
+        cls, features: PointFeatures, robot: CasadiRobotModel, min_depth_m: float | None = None
     ) -> CasadiPointFeatures:
         """Mirror a :class:`vampc.model.features.PointFeatures` (same camera, points and frame).
 
         Args:
             features: The Pinocchio-based feature model.
             robot: The CasADi model of ``features.robot``.
+            min_depth_m: The clamped depth of the pixels, m, or None (see the class).
 
         Returns:
             The CasADi feature model.
@@ -576,6 +583,7 @@ class CasadiPointFeatures:
             transform_camera_to_world=None if eye_in_hand else camera.transform_camera_to_world(),
             mount_frame=name(camera.mount_frame) if eye_in_hand else None,  # type: ignore[arg-type]
             transform_camera_to_frame=camera.transform_camera_to_frame if eye_in_hand else None,
+            min_depth_m=min_depth_m,
         )
 
 

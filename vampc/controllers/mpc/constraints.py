@@ -14,7 +14,8 @@ violation of a row at the guess is ``max(0, value - upper, lower - value)``.
 Families (units of the rows): acceleration box (rad/s^2, as box bounds on U), torque (N m,
 Eq. 24-25), image bounds (px, Eq. 27), force limit (N, Eq. 28; at the grid points and the
 force sub-steps inside the intervals), terminal feature error (px,
-Eq. 26), joint positions (rad) and velocities (rad/s) (Eq. 22c). The ``classical`` controller
+Eq. 26), joint positions (rad) and velocities (rad/s) (Eq. 22c), depth (m, not in the paper:
+predicted depths >= Z_min, docs/mpc.md "Depth rows"). The ``classical`` controller
 stacks the same families without torque and force (:func:`build_constraints`).
 
 Every family preallocates its row buffers once and overwrites them on each :meth:`linearise`;
@@ -42,10 +43,12 @@ if TYPE_CHECKING:
     from vampc.controllers.mpc.prediction import Linearisation, PredictionMatrices
     from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
     from vampc.controllers.mpc.substeps import ForceSubsteps
+    from vampc.model.features import PointFeatures
 
 __all__ = [
     "AccelerationBox",
     "ConstraintRows",
+    "DepthLimits",
     "ForceLimit",
     "ImageBounds",
     "JointLimits",
@@ -53,6 +56,7 @@ __all__ = [
     "TerminalFeature",
     "TorqueLimits",
     "build_constraints",
+    "depths_vary",
     "families",
     "row_violation",
     "torque_bounds_Nm",
@@ -500,6 +504,56 @@ class JointLimits(MPCConstraint):
         return rows
 
 
+class DepthLimits(MPCConstraint):
+    """Z: ``Z_i,j >= Z_min`` for every point j at the predicted steps i = 1 .. N_p, soft.
+
+    Not in the paper (docs/mpc.md, "Depth rows"): it keeps the plan's predicted states in front
+    of the camera, where the features of Eq. 2 are defined. Row ``(i - 1) k + j`` is point j at
+    step i, value ``Z_i,j`` (the true depth, also where the linearisation clamped it) and
+    Jacobian ``dZ_i,j/dU = dZ_j/dq(q_i) S_q,i``. A row is active only where the predicted depth
+    at the guess is below ``activation_m``; elsewhere it is the empty row
+    ``-inf <= 0 <= inf`` (zero Jacobian), so that it changes no plan whose depths all exceed
+    ``activation_m``.
+
+    Args:
+        min_depth_m: Z_min, m (> 0, checked by
+            :class:`~vampc.controllers.mpc.problem.MPCProgramme`).
+        activation_m: The depth below which a row is active, m (> ``min_depth_m``).
+        n_points: k.
+        horizon_steps: N_p.
+        n_u: N_c n.
+    """
+
+    family = "depth"
+
+    def __init__(
+        self, min_depth_m: float, activation_m: float, n_points: int, horizon_steps: int, n_u: int
+    ) -> None:
+        super().__init__(horizon_steps * n_points, n_u, True)
+        self.min_depth_m = float(min_depth_m)
+        self.activation_m = float(activation_m)
+        self._empty = True  # every row is -inf <= 0 <= inf (as written by __init__)
+
+    def linearise(self, lin: Linearisation, stage: MPCStage) -> ConstraintRows:
+        """Rows from the predicted depths Z_1 .. Z_N_p and dZ/dU, where active."""
+        rows = self.rows
+        depth = lin.depth_m[1:].reshape(-1)
+        active = depth < self.activation_m  # False for NaN: the feature model refused it
+        if not active.any():
+            if not self._empty:
+                rows.value[:] = 0.0
+                rows.jacobian[:] = 0.0
+                rows.lower[:] = -np.inf
+                self._empty = True
+            return rows
+        self._empty = False
+        rows.value[:] = np.where(active, depth, 0.0)
+        rows.jacobian[:] = lin.ddepth_du[1:].reshape(rows.n_rows, -1)
+        rows.jacobian[~active] = 0.0
+        rows.lower[:] = np.where(active, self.min_depth_m, -np.inf)
+        return rows
+
+
 def build_constraints(
     context: ControllerContext, programme: MPCProgramme, matrices: PredictionMatrices
 ) -> list[MPCConstraint]:
@@ -508,7 +562,7 @@ def build_constraints(
     Order: acceleration box, torque (if ``programme.torque_limits``), image, force (if
     ``programme.force_limit``; grid points, then the sub-steps of
     :func:`~vampc.controllers.mpc.prediction.force_substep_schedule`), terminal, joint
-    positions, joint velocities.
+    positions, joint velocities, depth (if the depths vary with q, :func:`depths_vary`).
 
     Args:
         context: The controller's limits.
@@ -548,7 +602,47 @@ def build_constraints(
         JointLimits("position", context.position_lower_rad, context.position_upper_rad, matrices)
     )
     stack.append(JointLimits("velocity", -velocity, velocity, matrices))
+    if depths_vary(context.features):
+        stack.append(
+            DepthLimits(
+                programme.min_depth_m,
+                programme.depth_activation_m,
+                context.features.n_points,
+                n_p,
+                n_u,
+            )
+        )
     return stack
+
+
+#: Fractions of the way from the lower to the upper joint limits at which
+#: :func:`depths_vary` compares the depths (unlimited joints: from -1 to 1 rad).
+_DEPTH_PROBE_FRACTIONS = (0.23, 0.37, 0.61, 0.79)
+
+
+def depths_vary(features: PointFeatures) -> bool:
+    """Whether the depths of the feature points change with the joint configuration.
+
+    False when the depths are the same, bit for bit, at four configurations spread over the
+    joint ranges: the points move in a plane parallel to the image plane of a fixed camera (the
+    paper's planar arm seen along its normal) or are fixed in the world and seen by a fixed
+    camera. The depth rows (:class:`DepthLimits`) of such a programme would be constant, and
+    :func:`build_constraints` omits them.
+
+    Args:
+        features: The controller's feature model.
+    """
+    limits = features.robot.limits
+    lower = np.where(np.isfinite(limits.position_lower_rad), limits.position_lower_rad, -1.0)
+    upper = np.where(np.isfinite(limits.position_upper_rad), limits.position_upper_rad, 1.0)
+    first = None
+    for fraction in _DEPTH_PROBE_FRACTIONS:
+        depths = features.depths(lower + fraction * (upper - lower))
+        if first is None:
+            first = depths
+        elif not np.array_equal(depths, first):
+            return True
+    return False
 
 
 def families(stack: Sequence[MPCConstraint]) -> list[str]:

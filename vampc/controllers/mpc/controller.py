@@ -61,6 +61,7 @@ from vampc.controllers.base import (
 from vampc.controllers.disturbance_observer import DisturbanceObserver, DisturbanceObserverParams
 from vampc.controllers.force_estimation import ForceEstimate, ForceEstimationParams, ForceEstimator
 from vampc.controllers.force_reference import ForceReference, ForceReferenceParams
+from vampc.controllers.mpc.constraints import depths_vary
 from vampc.controllers.mpc.problem import (
     MPCProgramme,
     MPCProgrammeParams,
@@ -422,6 +423,7 @@ class MPCController(Controller):
             context.features.dim,
             torque_and_force=self.torque_and_force,
             rate_Hz=p.rate_Hz,
+            depth_rows=depths_vary(context.features),
         )
         self.programme = p.programme(torque_and_force=self.torque_and_force)
         self.solver: MPCSolver = make_solver(context, self.programme, p)

@@ -50,6 +50,7 @@ from numpy.typing import NDArray
 
 from vampc.controllers.mpc.substeps import ForceSubsteps, force_substep_schedule
 from vampc.errors import ControllerError
+from vampc.model.camera import check_depths
 from vampc.model.contact import find_contact_plane  # re-exported: its former home
 from vampc.model.features import FrameStates
 
@@ -193,6 +194,10 @@ class Linearisation:
         dq: dq_0 .. dq_{N_p}, rad/s, shape (N_p + 1, n).
         s: s_0 .. s_{N_p}, px, shape (N_p + 1, m) (row 0 = measured s0).
         ds_du: ds_i/dU, px per rad/s^2, shape (N_p + 1, m, nU) (row 0 = 0).
+        depth_m: Predicted depths Z_i of the k points in the camera frame, m, shape
+            (N_p + 1, k) (row 0: at the measured q0); the true depths, also where the features
+            were evaluated with a clamped depth (docs/mpc.md, "Depth rows").
+        ddepth_du: dZ_i/dU, m per rad/s^2, shape (N_p + 1, k, nU) (row 0 = 0).
         ee_position_world: p(q_i), m, shape (N_p + 1, 3).
         phi: Predicted penetration along d, m, shape (N_p + 1,) (-inf rows if no force model).
         dphi_du: dphi_i/dU, m per rad/s^2, shape (N_p + 1, nU).
@@ -204,6 +209,8 @@ class Linearisation:
         substep_dphi_du: dphi(tau_k)/dU, m per rad/s^2, shape (n_sub, nU).
         substep_force_N: K max(0, phi(tau_k)), N, shape (n_sub,).
         has_force_model: True if an environment plane lies along the force direction.
+        depth_clamped: True if a depth was below the programme's ``min_depth_m`` and the
+            features there were evaluated at ``min_depth_m``.
         contact_stiffness_N_per_m: K, the stiffness of the force model of this linearisation,
             N/m (the stage's ``contact_stiffness_N_per_m``, else the programme's K_fm); the
             force rows (Eq. 28) read it.
@@ -225,7 +232,10 @@ class Linearisation:
     substep_phi: FloatArray
     substep_dphi_du: FloatArray
     substep_force_N: FloatArray
+    depth_m: FloatArray
+    ddepth_du: FloatArray
     has_force_model: bool = False
+    depth_clamped: bool = False
     contact_stiffness_N_per_m: float = 0.0
 
     @classmethod
@@ -234,6 +244,7 @@ class Linearisation:
     ):
         """Allocate zeroed buffers for ``n`` joints, ``m`` features and ``n_substeps`` sub-steps."""
         n_p, n_u = horizon_steps, control_horizon_steps * n
+        k = m // 2  # points
         return cls(
             u_flat=np.zeros(n_u),
             u_steps=np.zeros((n_p, n)),
@@ -251,6 +262,8 @@ class Linearisation:
             substep_phi=np.zeros(n_substeps),
             substep_dphi_du=np.zeros((n_substeps, n_u)),
             substep_force_N=np.zeros(n_substeps),
+            depth_m=np.zeros((n_p + 1, k)),
+            ddepth_du=np.zeros((n_p + 1, k, n_u)),
         )
 
 
@@ -294,6 +307,8 @@ class Predictor:
         self.horizon_steps = n_p
         self.control_horizon_steps = n_c
         self.n_u = n_c * n
+        #: The programme's minimum depth, m: predicted depths below it are evaluated at it.
+        self.min_depth_m = float(programme.min_depth_m)
         #: The programme's K_fm, N/m: the stiffness of a stage that does not carry its own.
         self.k_fm_N_per_m = float(programme.k_fm_N_per_m)
         #: The force sub-steps (empty without family F: nobody needs their kinematics).
@@ -465,7 +480,8 @@ class Predictor:
 
         Raises:
             ControllerError: If :meth:`set_stage` has not been called.
-            CameraError: If a predicted feature point falls behind the camera.
+            CameraError: If a feature point is at or behind the camera at the measured state
+                q0 (a predicted state's depth below ``min_depth_m`` is clamped, not refused).
         """
         if not self._stage_set:
             raise ControllerError("Predictor.linearise called before set_stage")
@@ -533,9 +549,16 @@ class Predictor:
             points_frame = FrameStates(self._ee_rot, out.ee_position_world, self._ee_jac)
         else:
             points_frame = self._f_states
-        values = self.features.evaluate(points_frame, self._m_states)  # Eq. 2, 5-6
+        # Eq. 2, 5-6; predicted depths below min_depth_m evaluated at it (docs/mpc.md).
+        values = self.features.evaluate(points_frame, self._m_states, min_depth_m=self.min_depth_m)
         sigma, js = values.pixels_px, values.jacobian_px_per_rad
-        assert js is not None
+        depths, dz_dq = values.depths_m, values.depth_jacobian_m_per_rad
+        assert js is not None and depths is not None and dz_dq is not None
+        if not depths[0].min() > 0.0:  # the measured state: the real camera
+            check_depths(depths[0])  # raises, naming the depths
+        out.depth_m[:] = depths
+        out.depth_clamped = values.depth_clamped
+        np.matmul(dz_dq, self.matrices.q_from_u, out=out.ddepth_du)  # row 0: S_q,0 = 0
         out.s[0] = self._s0
         np.add(sigma[1:], self._s0 - sigma[0], out=out.s[1:])
         np.matmul(js, self.matrices.q_from_u, out=out.ds_du)  # row 0: S_q,0 = 0

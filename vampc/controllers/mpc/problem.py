@@ -69,7 +69,7 @@ FloatArray = NDArray[np.float64]
 
 #: Names of the constraint families of docs/mpc.md, used as keys of ``MPCSolution.active_slacks``
 #: and ``MPCEvaluation.violations``. Units: acceleration rad/s^2, torque N m, image px, force N,
-#: terminal px, joint_position rad, joint_velocity rad/s.
+#: terminal px, joint_position rad, joint_velocity rad/s, depth m.
 CONSTRAINT_FAMILIES: tuple[str, ...] = (
     "acceleration",  # A, hard, Eq. 22b / 30
     "torque",  # T, Eq. 24-25 (step 0 hard, steps >= 1 soft if soft_torque_beyond_first)
@@ -78,6 +78,7 @@ CONSTRAINT_FAMILIES: tuple[str, ...] = (
     "terminal",  # E, soft, Eq. 26
     "joint_position",  # Q, soft, Eq. 22c
     "joint_velocity",  # Q, soft, Eq. 22c
+    "depth",  # Z, soft, not in the paper: predicted depths >= min_depth_m (docs/mpc.md)
 )
 
 
@@ -126,6 +127,18 @@ class MPCProgrammeParams:
             up to 6 N m of braking torque past the limit. 3e6 was not enough from the farthest
             start measured; 1e8 made the elastic QP at first contact on the paper case take
             20 ms (docs/mpc.md, "Braking under saturation").
+        min_depth_m: Z_min, m: the depth rows (family ``depth``) ask every predicted depth
+            ``Z_i`` (i >= 1) of every point to stay >= Z_min, and the linearisation evaluates
+            the features of a predicted state with a depth below Z_min at Z_min instead of
+            refusing it (docs/mpc.md, "Depth rows"). Not in the paper. The measured state's
+            depths must still be > 0 (the real camera).
+        depth_slack_penalty_per_m: rho of the depth rows' slacks, per m. 1e9: a millimetre of
+            depth costs what a pixel of the image rows costs (``slack_penalty``); with 1e6 per
+            m the QP of a plan that turns the camera away traded 0.2 m of depth for pixels.
+        depth_activation_m: A depth row enters the QP only where the predicted depth at the
+            guess is below this, m (> ``min_depth_m``); elsewhere it is an empty row
+            (``-inf <= 0 <= inf``), so that plans with every depth above it are those of the
+            programme without the rows, bit for bit.
     """
 
     horizon_steps: PositiveInt = 6
@@ -142,6 +155,9 @@ class MPCProgrammeParams:
     soft_torque_beyond_first: Bool = True
     torque_margin_beyond_first_Nm: NonNegativeNum = 0.75
     torque_slack_penalty_per_Nm: PositiveNum = 1e7
+    min_depth_m: PositiveNum = 0.02
+    depth_slack_penalty_per_m: PositiveNum = 1e9
+    depth_activation_m: PositiveNum = 0.05
 
     @field_validator("control_horizon_steps")
     @classmethod
@@ -149,6 +165,14 @@ class MPCProgrammeParams:
         n_p = info.data.get("horizon_steps")
         if n_p is not None and value > n_p:
             raise ValueError(f"must not exceed horizon_steps = {n_p}, got {value}")
+        return value
+
+    @field_validator("depth_activation_m")
+    @classmethod
+    def _depth_activation(cls, value: float, info: ValidationInfo) -> float:
+        z_min = info.data.get("min_depth_m")
+        if z_min is not None and not value > z_min:
+            raise ValueError(f"must exceed min_depth_m = {z_min} m, got {value}")
         return value
 
     @field_validator("q_u")
@@ -161,13 +185,18 @@ class MPCProgrammeParams:
     def family_slack_penalty(self, family: str) -> float:
         """rho of the slacks of one constraint family (:data:`CONSTRAINT_FAMILIES`).
 
-        ``torque_slack_penalty_per_Nm`` for ``"torque"``, ``slack_penalty`` for the others. The
+        ``torque_slack_penalty_per_Nm`` for ``"torque"``, ``depth_slack_penalty_per_m`` for
+        ``"depth"``, ``slack_penalty`` for the others. The
         L1 merit of docs/mpc.md is ``J + sum_f rho_f * (sum of family f's slacks)``.
 
         Args:
             family: The family's name.
         """
-        return self.torque_slack_penalty_per_Nm if family == "torque" else self.slack_penalty
+        if family == "torque":
+            return self.torque_slack_penalty_per_Nm
+        if family == "depth":
+            return self.depth_slack_penalty_per_m
+        return self.slack_penalty
 
 
 @params_dataclass
@@ -262,12 +291,14 @@ def dense_qp_size(
     *,
     torque_and_force: bool,
     first_interval_times: int,
+    depth_rows: bool = True,
 ) -> DenseQPSize:
     """The size of the dense QPs of a programme, counted from its parameters (nothing allocated).
 
     Rows per family (docs/mpc.md): torque N_p n (step 0 hard), image N_p 2k, force N_p plus the
     sub-steps (``first_interval_times`` or S - 1 in the first interval, S - 1 in each later one),
-    terminal 1, joint positions and velocities N_p n each; all soft except the hard torque rows.
+    terminal 1, joint positions and velocities N_p n each, depth N_p k (if ``depth_rows``); all
+    soft except the hard torque rows.
 
     Args:
         params: The programme's parameters.
@@ -276,6 +307,8 @@ def dense_qp_size(
         torque_and_force: With the torque (Eq. 24-25) and force (Eq. 28) families.
         first_interval_times: The number of force times inside the first interval (the MPC
             times ``k / rate_Hz`` < dt).
+        depth_rows: With the depth rows (family ``depth``; absent where the depths cannot vary,
+            :func:`~vampc.controllers.mpc.constraints.depths_vary`).
     """
     n, m = int(n_joints), int(n_feature_coordinates)
     n_p, n_c, s = params.horizon_steps, params.control_horizon_steps, params.force_substeps
@@ -286,6 +319,8 @@ def dense_qp_size(
         first = first_interval_times if first_interval_times > 0 else s - 1
         soft += torque_soft + n_p + first + (n_p - 1) * (s - 1)
     soft += n_p * m + 1 + 2 * n_p * n  # image, terminal, joint positions and velocities
+    if depth_rows:
+        soft += n_p * (m // 2)
     n_u = n_c * n
     variables, rows = n_u + soft, hard + 2 * soft
     kkt = 8.0 * ((2 * variables + rows) ** 2 + (2 * n_u + hard + soft) ** 2)
@@ -299,6 +334,7 @@ def check_qp_memory(
     *,
     torque_and_force: bool,
     rate_Hz: float,
+    depth_rows: bool = True,
 ) -> DenseQPSize:
     """Refuse a programme whose dense QPs would not fit :data:`QP_MEMORY_BUDGET_BYTES`.
 
@@ -308,6 +344,7 @@ def check_qp_memory(
         n_feature_coordinates: 2k.
         torque_and_force: With the torque and force families.
         rate_Hz: The MPC rate, Hz (its times inside the first interval are force rows).
+        depth_rows: With the depth rows (:func:`dense_qp_size`).
 
     Returns:
         The size (:func:`dense_qp_size`), when it fits.
@@ -328,6 +365,7 @@ def check_qp_memory(
             n_feature_coordinates,
             torque_and_force=torque_and_force,
             first_interval_times=first_times,
+            depth_rows=depth_rows,
         )
 
     estimate = size(first)
