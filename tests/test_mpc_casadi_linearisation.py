@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from paper_case import DIRECTION, Q_P1, Q_START, paper_context, paper_features, paper_wall
+from test_mpc_prediction import stage_for as paper_stage
 
 from vampc.controllers.mpc.casadi_linearisation import CasadiPredictor
 from vampc.controllers.mpc.prediction import Linearisation, Predictor
@@ -51,20 +52,6 @@ def near_wall(robot: RobotModel, offset_x_m: float, speed_x_m_s: float):
         q = q + np.linalg.solve(robot.ee_jacobian(q)[:2], err)
     dq = np.linalg.solve(robot.ee_jacobian(q)[:2], np.array([speed_x_m_s, 0.0]))
     return q, dq
-
-
-def paper_stage(features: PointFeatures, q0, dq0, force=(0.0, 0.0, 0.0), n_p=6) -> MPCStage:
-    s0 = features.features(q0) + 0.25
-    return MPCStage(
-        t_s=0.0,
-        q0=np.asarray(q0, dtype=float),
-        dq0=np.asarray(dq0, dtype=float),
-        features_px=s0,
-        force_world_N=np.asarray(force, dtype=float),
-        force_direction_world=DIRECTION,
-        reference_features_px=np.tile(s0, (n_p, 1)),
-        force_upper_N=np.full(n_p, 0.5),
-    )
 
 
 @pytest.fixture(scope="module")
