@@ -63,6 +63,8 @@ class CasadiPredictor(Predictor):
         features: The controller's feature model.
         environment: The controller's environment model.
         programme: The programme.
+        casadi_robot: The robot's CasADi model if the caller built it already (``sqp.
+            linearisation: auto`` does, to compare its inertias), else None (built here).
 
     Raises:
         ControllerError: As :class:`Predictor`.
@@ -76,11 +78,13 @@ class CasadiPredictor(Predictor):
         features: PointFeatures,
         environment: Environment,
         programme: MPCProgramme,
+        casadi_robot: CasadiRobotModel | None = None,
     ) -> None:
         super().__init__(robot, features, environment, programme)
         import casadi as cs
 
-        casadi_robot = CasadiRobotModel.from_robot_model(robot)
+        if casadi_robot is None:
+            casadi_robot = CasadiRobotModel.from_robot_model(robot)
         check_same_inertias(robot, casadi_robot, "sqp.linearisation 'casadi'")
         casadi_features = CasadiPointFeatures.from_point_features(
             features, casadi_robot, min_depth_m=self.min_depth_m

@@ -61,6 +61,7 @@ from vampc.errors import ControllerError
 
 if TYPE_CHECKING:
     from vampc.controllers.base import ControllerContext
+    from vampc.controllers.mpc.casadi_model import CasadiRobotModel
     from vampc.model.robot import RobotModel
 
 __all__ = ["DEADLINE_CLOCKS", "SQPSolver", "resolve_linearisation"]
@@ -90,16 +91,25 @@ def resolve_linearisation(setting: str, robot: RobotModel) -> Literal["pinocchio
     Returns:
         ``"pinocchio"`` or ``"casadi"``.
     """
+    return _resolve_linearisation(setting, robot)[0]
+
+
+def _resolve_linearisation(
+    setting: str, robot: RobotModel
+) -> tuple[Literal["pinocchio", "casadi"], CasadiRobotModel | None]:
+    """:func:`resolve_linearisation`, with the CasADi robot model ``auto`` built to decide."""
     if setting == "pinocchio":
-        return "pinocchio"
+        return "pinocchio", None
     if setting == "casadi":
-        return "casadi"
+        return "casadi", None
     if robot.n > AUTO_CASADI_MAX_JOINTS or robot.urdf_path is None:
-        return "pinocchio"
+        return "pinocchio", None
     from vampc.controllers.mpc.casadi_model import CasadiRobotModel, same_inertias
 
     casadi_robot = CasadiRobotModel.from_robot_model(robot)
-    return "casadi" if same_inertias(robot, casadi_robot) else "pinocchio"
+    if same_inertias(robot, casadi_robot):
+        return "casadi", casadi_robot
+    return "pinocchio", None
 
 
 class SQPSolver:
@@ -152,15 +162,20 @@ class SQPSolver:
         self.context = context
         self.programme = programme
         #: The linearisation in use, ``"pinocchio"`` or ``"casadi"`` (``auto`` resolved).
-        self.linearisation = resolve_linearisation(self.settings.linearisation, context.robot)
-        predictor_class: type[Predictor] = Predictor
+        self.linearisation, casadi_robot = _resolve_linearisation(
+            self.settings.linearisation, context.robot
+        )
+        self.predictor: Predictor
         if self.linearisation == "casadi":
             from vampc.controllers.mpc.casadi_linearisation import CasadiPredictor
 
-            predictor_class = CasadiPredictor
-        self.predictor = predictor_class(
-            context.robot, context.features, context.environment, programme
-        )
+            self.predictor = CasadiPredictor(
+                context.robot, context.features, context.environment, programme, casadi_robot
+            )
+        else:
+            self.predictor = Predictor(
+                context.robot, context.features, context.environment, programme
+            )
         p = self.predictor
         self.n, self.m = p.n, p.m
         self.n_u = p.n_u
