@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from paper_case import DIRECTION, Q_P1, Q_START, paper_context, paper_features, paper_wall
 from test_mpc_prediction import stage_for as paper_stage
+from ur5_case import ur5_eye_in_hand_features
 
 from vampc.controllers.mpc.casadi_linearisation import CasadiPredictor
 from vampc.controllers.mpc.prediction import Linearisation, Predictor
@@ -113,15 +114,7 @@ def test_casadi_linearisation_without_a_force_model(two_link: RobotModel) -> Non
 
 def test_casadi_linearisation_of_an_eye_in_hand_ur5(ur5: RobotModel) -> None:
     """World points seen by a camera on ``tool0`` (the mount's kinematics), a table below."""
-    mount = np.eye(4)
-    mount[:3, 3] = (0.0, 0.03, 0.02)
-    camera = PinholeCamera(
-        CameraIntrinsics(600.0, 600.0, 320.0, 240.0, 640, 480),
-        mount_frame="tool0",
-        transform_camera_to_frame=mount,
-    )
-    points = [[0.5, 0.1, -0.2], [0.45, 0.15, -0.2], [0.55, 0.05, -0.2]]
-    features = PointFeatures(camera, ur5, points, "world")
+    features = ur5_eye_in_hand_features(ur5)
     from vampc.model.contact import ContactPlane
 
     table = Environment((ContactPlane((0.0, 0.0, 0.2), (0.0, 0.0, 1.0), 5e3, 0.1),))

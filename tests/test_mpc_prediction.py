@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from paper_case import DIRECTION, Q_P1, Q_START, paper_features, paper_wall
-from ur5_case import ur5_eye_to_hand_features
+from ur5_case import ur5_eye_in_hand_features, ur5_eye_to_hand_features
 
 from vampc.controllers.mpc.prediction import (
     PredictionMatrices,
@@ -18,7 +18,6 @@ from vampc.controllers.mpc.prediction import (
 from vampc.controllers.mpc.problem import MPCProgramme, MPCStage
 from vampc.controllers.mpc.substeps import force_substep_schedule, force_substep_upper
 from vampc.errors import ConfigError, ControllerError
-from vampc.model.camera import CameraIntrinsics, PinholeCamera
 from vampc.model.contact import Environment
 from vampc.model.features import PointFeatures
 from vampc.model.robot import RobotModel
@@ -418,15 +417,7 @@ def test_predicted_features_equal_point_features(ur5: RobotModel, case: str) -> 
     if case == "ur5_eye_to_hand":
         feats = ur5_eye_to_hand_features(ur5)
     else:
-        mount = np.eye(4)
-        mount[:3, 3] = (0.0, 0.03, 0.02)
-        camera = PinholeCamera(
-            CameraIntrinsics(600.0, 600.0, 320.0, 240.0, 640, 480),
-            mount_frame="tool0",
-            transform_camera_to_frame=mount,
-        )
-        points = [[0.5, 0.1, -0.2], [0.45, 0.15, -0.2], [0.55, 0.05, -0.2]]
-        feats = PointFeatures(camera, ur5, points, "world")
+        feats = ur5_eye_in_hand_features(ur5)
     q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
     prog = MPCProgramme(horizon_steps=3, control_horizon_steps=2)
     p = Predictor(ur5, feats, Environment(()), prog)
