@@ -579,9 +579,13 @@ class ForceCommand:
         """The command at ``times_s``, each decrease spread over the ``unload_time_s`` before it.
 
         At a segment's end ``e``, where F* falls from ``F*(e-)`` to ``F*(e)``, the profile is
-        lowered to the line ``F*(e) + (F*(e-) - F*(e)) (e - t) / T`` for ``e - T <= t < e``
-        (where that is lower; rises are kept as they are): a plan kept under it unloads ahead of
-        a step down instead of having to drop the whole force at once.
+        lowered to the line ``F*(e) + (F*(e-) - F*(e)) (e - t) / T`` for ``t < e`` where that
+        is lower (rises are kept as they are): a plan kept under it unloads ahead of a step down
+        instead of having to drop the whole force at once. The line passes ``F*(e-)`` at
+        ``e - T``, so before that it can lower only a higher, earlier segment: with a short
+        segment of a small force between a large one and the end, the large one is unloaded
+        along the small decrease's shallower line, earlier than ``T`` before its own end. Ends
+        more than ``T`` after the last of ``times_s`` are not looked at.
 
         Args:
             times_s: Times, s.
