@@ -25,7 +25,7 @@ from vampc.controllers.mpc.qp import (
     QPProblem,
     SoftQP,
 )
-from vampc.controllers.mpc.sqp import SQPSolver
+from vampc.controllers.mpc.sqp import COLD_START_BUDGET_MS, SQPSolver
 from vampc.errors import ConfigError
 from vampc.model.robot import RobotModel
 from vampc.scenario.load import load_scenario
@@ -278,6 +278,7 @@ def test_a_truncated_qp_returns_its_iterate_when_it_meets_the_hard_rows(
     stage = make_stage(ctx)
     for mode in ("rti", "sqp"):
         solver = SQPSolver(ctx, PROGRAMME, mode=mode, deadline_ms=5.0, clock=FrozenClock())
+        solver.cold_start = False  # a budgeted solve (the cold start has COLD_START_BUDGET_MS)
         # 5 ms on a frozen clock at 0.8 ms per outer and 0.1 ms per inner iteration: 5 outer
         # (0.8 * 5 / 0.8) of floor((0.8 * 5 / 0.1 - 3) / 5) - 1 = 6 inner iterations.
         preset(solver.qp.hard_solver, outer_ms=0.8, inner_ms=0.1)
@@ -293,6 +294,7 @@ def test_a_truncated_qp_returns_its_iterate_when_it_meets_the_hard_rows(
 def test_else_the_warm_start_clipped_to_the_box(ctx: ControllerContext) -> None:
     stage = make_stage(ctx)
     solver = SQPSolver(ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
+    solver.cold_start = False
     preset(solver.qp.hard_solver, outer_ms=1.0)  # 5 iterations: the iterate misses the rows
     guess = np.full((5, 2), 7.0)  # outside the +-5 rad/s^2 box; clipped, it misses the torque rows
     assert hard_violation(solver, stage, np.full((5, 2), 5.0)) > HARD_FEASIBILITY_TOL
@@ -309,6 +311,7 @@ def test_sqp_mode_returns_its_current_guess(ctx: ControllerContext) -> None:
         solver = SQPSolver(
             ctx, PROGRAMME, mode="sqp", deadline_ms=deadline_ms, clock=StepClock(1e-3)
         )
+        solver.cold_start = False
         preset(solver.qp.hard_solver, outer_ms=1e-3)  # measured fast: the first QP runs whole
         sol = solver.solve(stage)
         assert sol.status == "deadline" and sol.deadline_plan == "sqp_guess"
@@ -329,6 +332,7 @@ def test_a_truncated_elastic_stage_returns_a_hard_feasible_plan(
     # weight of qp.py): the stage is cut short.
     for outer_iterations in (1, 2):
         solver = SQPSolver(elastic_ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
+        solver.cold_start = False
         per = 5.0 / outer_iterations
         preset(solver.qp.elastic_solver, outer_ms=0.8 * per, inner_ms=0.1)
         sol = solver.solve(stage, guess)
@@ -390,9 +394,13 @@ def observe(ctx: ControllerContext, t: float) -> Observation:
 
 
 def test_the_controller_reports_a_deadline_event(ctx: ControllerContext) -> None:
-    # 1e-9 ms: over before the first QP (the linearisation alone takes longer).
+    # 1e-9 ms: over before the first QP (the linearisation alone takes longer), but for the
+    # cold start (the first call's solve, COLD_START_BUDGET_MS).
     ctrl = ProposedMPC(ctx, MPCControllerParams(sqp=SQPSettings(deadline_ms=1e-9)))
     out = ctrl.step(observe(ctx, 0.0))
+    assert ctrl.solution is not None and not ctrl.solution.deadline_hit
+    assert "deadline_plan" not in out.info.get("events", {})
+    out = ctrl.step(observe(ctx, 0.02))  # the next MPC call
     event = out.info["events"]
     assert event["kind"] == "mpc" and event["status"] == "deadline"
     assert event["deadline_plan"] == "warm_start" and event["solve_ms"] > 0.0
@@ -409,7 +417,8 @@ def test_a_run_with_a_tiny_budget_completes_and_logs_deadline_events() -> None:
     ctrl = build_controller(scenario, params={"sqp": {"deadline_ms": 1e-9}})
     log = simulate(scenario, ctrl, duration_s=0.2)
     deadline = [e for e in log.events if e.get("kind") == "mpc" and e["status"] == "deadline"]
-    assert len(deadline) == 11  # every MPC call, 0 .. 0.2 s at 50 Hz
+    assert len(deadline) == 10  # every MPC call, 0 .. 0.2 s at 50 Hz, but the cold start at 0
+    assert min(e["t_s"] for e in deadline) == pytest.approx(0.02)
     assert np.all(np.isfinite(log.q))
 
 
@@ -463,6 +472,7 @@ def test_a_solve_cut_short_hands_its_progress_to_the_next_call(ctx: ControllerCo
     stage = make_stage(ctx)
     guess = np.full((5, 2), 7.0)  # outside the box: clipped, it misses the torque rows
     solver = SQPSolver(ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
+    solver.cold_start = False
     preset(solver.qp.hard_solver, outer_ms=1.0, inner_ms=0.2)  # 4 outer of 3 inner: cut short
     sol = solver.solve(stage, guess)
     assert sol.status == "deadline" and sol.deadline_plan == "warm_start"
@@ -482,3 +492,24 @@ def test_a_solve_cut_short_hands_its_progress_to_the_next_call(ctx: ControllerCo
     ctrl.step(observe(ctx, 0.02))  # the next MPC call (50 Hz)
     dt = ctrl.params.prediction_dt_s
     np.testing.assert_array_equal(guesses[-1], shift_plan(sol.continuation_u, 0.02, dt))
+
+
+def test_the_cold_start_is_not_cut_short(ctx: ControllerContext) -> None:
+    # The first solve after construction and after reset() has COLD_START_BUDGET_MS, whatever
+    # deadline_ms; the next one has deadline_ms (here 5 ms at 1 ms per outer iteration of 3
+    # inner ones on a frozen clock: 4 outer iterations, not enough from a guess outside the box).
+    stage = make_stage(ctx)
+    guess = np.full((5, 2), 7.0)
+    solver = SQPSolver(ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
+    for _ in range(2):
+        assert solver.cold_start
+        preset(solver.qp.hard_solver, outer_ms=1.0, inner_ms=0.2)
+        cold = solver.solve(stage, guess)
+        assert not cold.deadline_hit and cold.status == "rti"
+        assert solver.qp.hard_solver.qp.settings.max_iter == solver.qp.hard_solver.max_iterations
+        assert not solver.cold_start
+        preset(solver.qp.hard_solver, outer_ms=1.0, inner_ms=0.2)
+        warm = solver.solve(stage, guess)
+        assert warm.deadline_hit and warm.status == "deadline"
+        solver.reset()
+    assert COLD_START_BUDGET_MS >= 1e3

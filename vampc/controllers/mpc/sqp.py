@@ -64,12 +64,21 @@ if TYPE_CHECKING:
     from vampc.controllers.mpc.casadi_model import CasadiRobotModel
     from vampc.model.robot import RobotModel
 
-__all__ = ["DEADLINE_CLOCKS", "SQPSolver", "resolve_linearisation"]
+__all__ = ["COLD_START_BUDGET_MS", "DEADLINE_CLOCKS", "SQPSolver", "resolve_linearisation"]
 
 FloatArray = NDArray[np.float64]
 
 # Weight of a faster newest measurement in SQPSolver.after_qp_ms (a slower one is taken whole).
 _AFTER_QP_WEIGHT = 0.25
+#: Budget of the cold start, the first solve after construction or :meth:`SQPSolver.reset`, ms
+#: (or ``deadline_ms`` if larger): the plan a robot makes before it moves, in effect not cut
+#: short. It starts ProxSuite cold (``init``, equilibration, 30-150 iterations on the shipped
+#: robots against 2-20 warm) and measures the iteration times from which the later solves' caps
+#: are computed; under a 5 ms budget it was cut short on every shipped scenario (at 1.4-2.8 ms:
+#: its caps came from a prior) and on the Panda the next two solves too. Finite only so that the
+#: solve is measured; large so that its caps do not bind (with 1 s they bound ProxSuite's inner
+#: iterations and changed the plan).
+COLD_START_BUDGET_MS = 60_000.0
 #: The clocks ``SQPSettings.deadline_clock`` names, s.
 DEADLINE_CLOCKS: dict[str, Callable[[], float]] = {
     "thread_cpu": DEADLINE_CLOCK,
@@ -226,6 +235,10 @@ class SQPSolver:
         #: prior. Reserved from the QP's share of the deadline (docs/mpc.md, "Deadline").
         self.after_qp_ms = 0.0
         self._after_qp_measured = False
+        #: True until the first solve (and again after :meth:`reset`): that solve, the cold
+        #: start, has the budget :data:`COLD_START_BUDGET_MS`. Settable (a test of a budgeted
+        #: first solve).
+        self.cold_start = True
         self.qp.box_lower[:] = self._box_lower
         self.qp.box_upper[:] = self._box_upper
         self._lin = p.allocate()
@@ -263,8 +276,9 @@ class SQPSolver:
     # ------------------------------------------------------------------ public
 
     def reset(self) -> None:
-        """Drop the QP warm starts."""
+        """Drop the QP warm starts; the next solve is a cold start (COLD_START_BUDGET_MS)."""
         self.qp.reset()
+        self.cold_start = True
 
     @property
     def families(self) -> list[str]:
@@ -274,13 +288,18 @@ class SQPSolver:
     def solve(self, stage: MPCStage, initial_guess: FloatArray | None = None) -> MPCSolution:
         """Solve the programme for one MPC call (see :class:`MPCSolver`; stage not checked).
 
-        Within ``settings.deadline_ms`` (module docstring): a solve cut short returns
-        :meth:`_deadline_solution` with ``status="deadline"`` and ``deadline_hit`` set.
+        Within ``settings.deadline_ms`` (module docstring; the cold start, the first solve after
+        construction or :meth:`reset`, within :data:`COLD_START_BUDGET_MS`): a solve cut short
+        returns :meth:`_deadline_solution` with ``status="deadline"`` and ``deadline_hit`` set.
         """
         start = time.perf_counter()
         clock = self.clock
         s = self.settings
-        deadline = None if s.deadline_ms is None else clock() + 1e-3 * s.deadline_ms
+        budget_ms = s.deadline_ms
+        if budget_ms is not None and self.cold_start:
+            budget_ms = max(budget_ms, COLD_START_BUDGET_MS)
+        self.cold_start = False
+        deadline = None if budget_ms is None else clock() + 1e-3 * budget_ms
         if self.mode == "rti":
             return self._solve_rti(stage, initial_guess, start, deadline)
         p = self.predictor
