@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 from paper_case import DIRECTION, Q_START, paper_context, paper_features
 
-from vampc.controllers.base import ControllerContext, Observation, parse_params
+from vampc.controllers.base import STOP_REQUEST, ControllerContext, Observation, parse_params
 from vampc.controllers.mpc.controller import MPCControllerParams, ProposedMPC
+from vampc.controllers.mpc.prediction import predict_states
 from vampc.controllers.mpc.problem import MPCProgramme, MPCStage, SQPSettings, shift_plan
 from vampc.controllers.mpc.qp import (
     DEADLINE_CLOCK,
@@ -76,16 +77,24 @@ def elastic_ctx(two_link: RobotModel) -> ControllerContext:
     )
 
 
-def make_stage(ctx: ControllerContext, q0=Q_START) -> MPCStage:
+def make_stage(
+    ctx: ControllerContext,
+    q0=Q_START,
+    *,
+    dq0=(0.0, 0.0),
+    force_upper_N: float = 0.5,
+    initial_penetration_m: float | None = None,
+) -> MPCStage:
     return MPCStage(
         t_s=0.0,
         q0=np.asarray(q0, dtype=float),
-        dq0=np.zeros(2),
+        dq0=np.asarray(dq0, dtype=float),
         features_px=ctx.features.features(q0),
         force_world_N=np.zeros(3),
         force_direction_world=DIRECTION,
         reference_features_px=np.tile(ctx.desired_features_at(0.0), (6, 1)),
-        force_upper_N=np.full(6, 0.5),
+        force_upper_N=np.full(6, force_upper_N),
+        initial_penetration_m=initial_penetration_m,
     )
 
 
@@ -275,7 +284,9 @@ def test_the_elastic_prior_comes_from_the_hard_stage() -> None:
 def test_a_truncated_qp_returns_its_iterate_when_it_meets_the_hard_rows(
     ctx: ControllerContext,
 ) -> None:
-    stage = make_stage(ctx)
+    # The wall 2 cm ahead: the iterate presses less than delta_f past the force bound (the
+    # next test).
+    stage = make_stage(ctx, initial_penetration_m=-0.02)
     for mode in ("rti", "sqp"):
         solver = SQPSolver(ctx, PROGRAMME, mode=mode, deadline_ms=5.0, clock=FrozenClock())
         solver.cold_start = False  # a budgeted solve (the cold start has COLD_START_BUDGET_MS)
@@ -291,13 +302,65 @@ def test_a_truncated_qp_returns_its_iterate_when_it_meets_the_hard_rows(
         assert np.any(sol.u != 0.0)  # not the warm start
 
 
-def test_else_the_warm_start_clipped_to_the_box(ctx: ControllerContext) -> None:
-    stage = make_stage(ctx)
+def test_the_fallback_keeps_the_force_bound_before_the_merit(ctx: ControllerContext) -> None:
+    # The wall 2 cm ahead, 0.5 N allowed. Of two plans that meet the hard rows, one that heads
+    # for the target through the wall (a truncated QP's iterate, 5 % more) and one at rest
+    # (the warm start), the first has the better merit but presses past the bound (in the model
+    # the fallback judges by: the force rows linearised at the guess): the second is the plan.
+    stage = make_stage(ctx, initial_penetration_m=-0.02)
     solver = SQPSolver(ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
     solver.cold_start = False
-    preset(solver.qp.hard_solver, outer_ms=1.0)  # 5 iterations: the iterate misses the rows
+    preset(solver.qp.hard_solver, outer_ms=0.8, inner_ms=0.1)
+    first = solver.solve(stage)  # cut short; its iterate presses a little (< delta_f = 0.5 N)
+    assert first.status == "deadline" and first.deadline_plan == "qp_iterate"
+    lin = solver._lin  # the linearisation at the guess (zeros), its rows in the buffers
+    pushing = np.clip(1.05 * first.u.reshape(-1), -5.0, 5.0)
+    rest = np.zeros(10)
+    assert solver._hard_violation(lin, pushing) <= HARD_FEASIBILITY_TOL
+    assert solver._force_violation(lin, pushing) > PROGRAMME.force_tolerance_N
+    assert solver._force_violation(lin, rest) == 0.0
+    assert solver._model_merit(lin, stage, pushing) < solver._model_merit(lin, stage, rest)
+    sol = solver._deadline_solution(lin, stage, 0.0, (None, pushing, None), rest)
+    assert sol.deadline_plan == "warm_start"
+    np.testing.assert_array_equal(sol.u.reshape(-1), rest)
+    assert sol.deadline_peak_force_N == 0.0  # its first interval stays off the wall
+    # Without the rest plan the pushing one is all there is but braking (at rest: u = 0).
+    sol = solver._deadline_solution(lin, stage, 0.0, (None, None, None), pushing)
+    assert sol.deadline_plan == "braking"
+
+
+def test_the_braking_plan_stops_every_joint_within_the_box(ctx: ControllerContext) -> None:
+    solver = SQPSolver(ctx, PROGRAMME)
+    dq0 = np.array([0.9, -0.3])
+    solver.predictor.set_stage(make_stage(ctx, dq0=dq0))
+    u = solver.braking_plan().reshape(5, 2)
+    # dt = 0.1 s, box 5 rad/s^2: 0.5 rad/s per step, so joint 0 needs two steps (-5, -4), joint 1
+    # one (3); then both rest.
+    np.testing.assert_allclose(u, [[-5.0, 3.0], [-4.0, 0.0], [0, 0], [0, 0], [0, 0]], atol=1e-12)
+    _, dq = predict_states(
+        solver.predictor.q0, dq0, u.reshape(-1), solver.predictor.matrices
+    )  # Eq. 23
+    np.testing.assert_allclose(dq[3:], 0.0, atol=1e-12)
+
+
+def test_else_the_braking_plan_else_the_warm_start_clipped_to_the_box(
+    ctx: ControllerContext,
+) -> None:
+    solver = SQPSolver(ctx, PROGRAMME, deadline_ms=5.0, clock=FrozenClock())
+    solver.cold_start = False
     guess = np.full((5, 2), 7.0)  # outside the +-5 rad/s^2 box; clipped, it misses the torque rows
+    # At rest the braking plan (u = 0, gravity held) meets the torque rows: it is the plan.
+    stage = make_stage(ctx)
     assert hard_violation(solver, stage, np.full((5, 2), 5.0)) > HARD_FEASIBILITY_TOL
+    preset(solver.qp.hard_solver, outer_ms=1.0)  # 5 iterations: the iterate misses the rows
+    sol = solver.solve(stage, guess)
+    assert sol.status == "deadline" and sol.deadline_plan == "braking"
+    np.testing.assert_array_equal(sol.u, np.zeros((5, 2)))
+    # At 30 rad/s braking takes more torque than the motors have: the warm start, clipped.
+    stage = make_stage(ctx, dq0=(30.0, -30.0))
+    solver.predictor.set_stage(stage)
+    assert hard_violation(solver, stage, solver.braking_plan().reshape(5, 2)) > HARD_FEASIBILITY_TOL
+    preset(solver.qp.hard_solver, outer_ms=1.0)
     sol = solver.solve(stage, guess)
     assert sol.status == "deadline" and sol.deadline_plan == "warm_start"
     np.testing.assert_array_equal(sol.u, np.full((5, 2), 5.0))
@@ -475,7 +538,7 @@ def test_a_solve_cut_short_hands_its_progress_to_the_next_call(ctx: ControllerCo
     solver.cold_start = False
     preset(solver.qp.hard_solver, outer_ms=1.0, inner_ms=0.2)  # 4 outer of 3 inner: cut short
     sol = solver.solve(stage, guess)
-    assert sol.status == "deadline" and sol.deadline_plan == "warm_start"
+    assert sol.status == "deadline" and sol.deadline_plan == "braking"  # at rest: u = 0
     # The truncated QP's iterate (clipped to the box), not the returned plan, is where the
     # next call starts: repeated calls from it converge, from the warm start they would not.
     iterate = np.clip(solver.qp.hard_solver.qp.results.x, -5.0, 5.0).reshape(5, 2)
@@ -513,3 +576,40 @@ def test_the_cold_start_is_not_cut_short(ctx: ControllerContext) -> None:
         assert warm.deadline_hit and warm.status == "deadline"
         solver.reset()
     assert COLD_START_BUDGET_MS >= 1e3
+
+
+def test_the_controller_asks_for_the_stop_after_solves_that_press_past_the_bound(
+    ctx: ControllerContext,
+) -> None:
+    # The solver's solutions marked as cut short with a plan whose first interval peaks at
+    # 1.0 or 0.1 N, at rest out of contact before the force command (force rows' bound
+    # 0.5 - 0.2 = 0.3 N, delta_f = 0.5 N: 1.0 N is a fault, 0.1 N is not): the request comes
+    # at the second unsafe solve in a row (deadline_stop_solves = 2), not before; never with
+    # null.
+    requests = {}
+    for limit, expected in ((2, [False, False, False, True, True]), (None, [False] * 5)):
+        ctrl = ProposedMPC(ctx, MPCControllerParams(deadline_stop_solves=limit))
+        real = ctrl.solver.solve
+        excess = iter([1.0, 0.1, 1.0, 1.0, 1.0])
+
+        def cut(stage, guess=None, real=real, excess=excess):
+            sol = real(stage, guess)
+            return replace(
+                sol, status="deadline", deadline_hit=True, deadline_peak_force_N=next(excess)
+            )
+
+        ctrl.solver.solve = cut  # type: ignore[method-assign]
+        outs = [ctrl.step(observe(ctx, 0.02 * k)) for k in range(5)]
+        assert [STOP_REQUEST in out.info for out in outs] == expected
+        requests[limit] = [out.info.get(STOP_REQUEST) for out in outs]
+    assert requests[2][3].startswith("2 MPC solves in a row cut short by sqp.deadline_ms")
+    assert requests[2][4].startswith("3 MPC solves in a row")
+
+
+def test_the_stop_parameter_is_checked() -> None:
+    where = "controller.params.proposed"
+    assert MPCControllerParams().deadline_stop_solves == 3
+    off = parse_params(MPCControllerParams, {"deadline_stop_solves": None}, where=where)
+    assert off.deadline_stop_solves is None
+    with pytest.raises(ConfigError, match="deadline_stop_solves"):
+        parse_params(MPCControllerParams, {"deadline_stop_solves": 0}, where=where)

@@ -12,7 +12,13 @@ import pytest
 from paper_case import Q_START, paper_context
 
 from vampc.analysis.metrics import compute_metrics
-from vampc.controllers.base import Controller, ControllerContext, ControlOutput, Observation
+from vampc.controllers.base import (
+    STOP_REQUEST,
+    Controller,
+    ControllerContext,
+    ControlOutput,
+    Observation,
+)
 from vampc.controllers.safety import (
     SafetyLimits,
     SafetySupervisor,
@@ -190,6 +196,30 @@ def test_supervisor_passes_the_controller_through_then_latches(
     assert not sup.stopped and sup.stop_reason is None and inner.resets == 1
     sup.step(observe())
     assert inner.calls == 2
+
+
+class Asking(Pushing):
+    """A test controller that asks for the stop at its second call."""
+
+    def step(self, obs: Observation) -> ControlOutput:
+        out = super().step(obs)
+        if self.calls == 2:
+            return ControlOutput(torque_Nm=out.torque_Nm, info={STOP_REQUEST: "asked at call 2"})
+        return out
+
+
+def test_a_controller_can_ask_for_the_stop(
+    context: ControllerContext, limits: SafetyLimits
+) -> None:
+    inner = Asking(context, [5.0, 5.0])
+    sup = SafetySupervisor(inner, limits)
+    assert not sup.step(observe()).info.get("controlled_stop") and not sup.stopped
+    stop = sup.step(observe(t_s=0.5))  # inside the safe set, but asked for
+    assert sup.stopped and sup.stop_time_s == 0.5 and sup.stop_reason == "asked at call 2"
+    assert stop.info["events"] == {"kind": "controlled_stop", "reason": "asked at call 2"}
+    np.testing.assert_allclose(stop.torque_Nm, context.robot.gravity_torque(Q_START))
+    sup.step(observe(t_s=0.6))
+    assert inner.calls == 2  # latched: not called again
 
 
 def _scripted_run(scenario: Scenario, torque: Any, duration_s: float) -> Any:

@@ -30,6 +30,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CONTROLLERS",
+    "STOP_REQUEST",
     "ControlOutput",
     "Controller",
     "ControllerContext",
@@ -41,6 +42,11 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+#: Key of ``ControlOutput.info`` by which a controller asks for the controlled stop: its value is
+#: the reason (a string); the :class:`~vampc.controllers.safety.SafetySupervisor` latches the stop
+#: at that call (docs/reliability.md, "The safe set and the controlled stop").
+STOP_REQUEST = "stop_request"
 
 
 @dataclass(frozen=True)
@@ -99,7 +105,8 @@ class ControlOutput:
         reference_features_px: Reference features s_r the controller tracks (Eq. 18), px, or None
             for controllers without a separate reference (then s_r = s_d is logged).
         solve_ms: Wall time of the optimisation solve done at this call, ms, or None.
-        info: Free-form diagnostics (solver status, iterations, active slacks, ...).
+        info: Free-form diagnostics (solver status, iterations, active slacks, ...); the entry
+            :data:`STOP_REQUEST` (a reason) asks the safety supervisor for the controlled stop.
     """
 
     torque_Nm: FloatArray

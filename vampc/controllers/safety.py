@@ -9,9 +9,12 @@ the supervisor checks the observation against the safe set (:func:`safe_set_viol
 - the measured contact force magnitude ``|F_meas| <= force_limit_N``;
 - the force sensor not stale for longer than ``force_stale_limit_s`` (a dropout).
 
-While the observation is in the safe set the controller's output passes through unchanged. On
-the first call outside it the supervisor latches the *controlled stop* (until :meth:`reset`)
-and the controller is not called again. The stop is one law, Eq. 1 with zero contact force::
+While the observation is in the safe set the controller's output passes through unchanged,
+unless the controller asks for the stop itself (the entry ``STOP_REQUEST`` of its
+``ControlOutput.info``, with the reason: the MPC when a solve cut short by its deadline has no
+plan within the force bound). On the first call outside the safe set, or at such a request, the
+supervisor latches the *controlled stop* (until :meth:`reset`) and the controller is not called
+again. The stop is one law, Eq. 1 with zero contact force::
 
     ddq* = -k dq                                 (brake: dq -> 0 at rate k = brake_rate_per_s)
     tau  = clip(M(q) ddq* + C(q, dq) dq + G(q), -tau_max, tau_max)
@@ -34,7 +37,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from vampc.controllers.base import ControlOutput, FloatArray, Observation
+from vampc.controllers.base import STOP_REQUEST, ControlOutput, FloatArray, Observation
 from vampc.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -263,12 +266,17 @@ class SafetySupervisor:
         self.controller.reset()
 
     def step(self, obs: Observation) -> ControlOutput:
-        """The controller's output inside the safe set, else the controlled stop's torque."""
+        """The controller's output inside the safe set, else (and from a call whose output
+        asks for it, ``STOP_REQUEST``) the controlled stop's torque."""
         info: dict[str, Any] = {}
         if self.stop_time_s is None:
             reason = safe_set_violation(obs, self.limits)
             if reason is None:
-                return self.controller.step(obs)
+                out = self.controller.step(obs)
+                request = out.info.get(STOP_REQUEST) if out.info else None
+                if request is None:
+                    return out
+                reason = str(request)
             self.stop_time_s, self.stop_reason = obs.t_s, reason
             info["events"] = {"kind": "controlled_stop", "reason": reason}
         torque = stop_torque(self.controller.context, self.limits, obs.q, obs.dq)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from types import MappingProxyType
@@ -51,6 +52,7 @@ from pydantic import field_validator, model_validator
 from vampc._validation import fit_and_finite
 from vampc.controllers.admittance import AdmittanceParams, VisualAdmittance
 from vampc.controllers.base import (
+    STOP_REQUEST,
     Controller,
     ControllerContext,
     ControlOutput,
@@ -76,7 +78,7 @@ from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.controllers.torque_generator import TorqueGenerator
 from vampc.errors import ConfigError, ControllerError
 from vampc.model.contact import find_contact_plane
-from vampc.params import Bool, NonNegativeNum, PositiveNum, params_dataclass
+from vampc.params import Bool, NonNegativeNum, PositiveInt, PositiveNum, params_dataclass
 
 __all__ = [
     "SOLVERS",
@@ -166,6 +168,15 @@ class MPCControllerParams(MPCProgrammeParams):
             error, subtracted from the torque generator's command
             (:class:`~vampc.controllers.disturbance_observer.DisturbanceObserverParams`:
             ``bandwidth_per_s``), or None (YAML ``null``) for none.
+        deadline_stop_solves: With ``sqp.deadline_ms``: after this many consecutive MPC solves
+            cut short by the budget whose plan presses, in its first prediction interval
+            (``MPCSolution.deadline_peak_force_N``), more than ``force_tolerance_N`` past the
+            highest force bound of the solve (or the measured force, when a falling bound has
+            left it behind but under the highest bound of the last prediction interval), the
+            controller asks for the controlled stop (``STOP_REQUEST``; docs/mpc.md
+            "Deadline"), or None (YAML ``null``) for never. Not in the paper: a budget the QP
+            does not fit in otherwise ends in a plan that presses on (the UR5 at N = 20 with
+            5 ms: 7.6-190 N past a 10 N command).
     """
 
     #: Keys of the former flat layout -> their place now (refused with that message).
@@ -188,6 +199,7 @@ class MPCControllerParams(MPCProgrammeParams):
     force_unload_time_s: PositiveNum | None = 0.2
     sqp: SQPSettings = SQPSettings()
     disturbance_observer: DisturbanceObserverParams | None = DisturbanceObserverParams()
+    deadline_stop_solves: PositiveInt | None = 3
 
     @model_validator(mode="after")
     def _force_path_consistent(self) -> MPCControllerParams:
@@ -491,6 +503,11 @@ class MPCController(Controller):
         self._frame_time_s = -math.inf
         self._q_frame: FloatArray | None = None
         self._feature_offset_px: FloatArray | None = None
+        # Consecutive solves cut short with a plan pressing past the force bound
+        # (deadline_stop_solves), and the force bounds of the recent solves (time, highest).
+        self._force_unsafe_solves = 0
+        self._force_bounds_N: deque[tuple[float, float]] = deque()
+        self._force_bound_now_N = 0.0
 
     def step(self, obs: Observation) -> ControlOutput:
         """One call at the plant rate: admittance, MPC when due, torque generator.
@@ -580,6 +597,22 @@ class MPCController(Controller):
         if solved:
             sol = self.solution
             assert sol is not None
+            # Solves in a row cut short with a plan that presses past the force bound (a fault
+            # after deadline_stop_solves of them: docs/mpc.md "Deadline").
+            force_excess = (
+                sol.deadline_peak_force_N - self._recent_force_level_N(obs, estimate)
+                if sol.deadline_hit
+                else 0.0
+            )
+            unsafe = force_excess > self.params.force_tolerance_N
+            self._force_unsafe_solves = self._force_unsafe_solves + 1 if unsafe else 0
+            limit = self.params.deadline_stop_solves
+            if limit is not None and self._force_unsafe_solves >= limit:
+                info[STOP_REQUEST] = (
+                    f"{self._force_unsafe_solves} MPC solves in a row cut short by "
+                    "sqp.deadline_ms with a plan that presses past the force bound (the last "
+                    f"by {force_excess:.3g} N)"
+                )
             active = {f: v for f, v in sol.active_slacks.items() if v > _SLACK_EVENT_TOL}
             if active or not sol.converged or sol.deadline_hit:
                 event: dict[str, Any] = {
@@ -610,6 +643,24 @@ class MPCController(Controller):
                         f"obs.{name} must be {self._joints_shape[0]} finite values, got {value}"
                     )
         return q, dq
+
+    def _recent_force_level_N(self, obs: Observation, estimate: ForceEstimate | None) -> float:
+        """The force a plan of a solve cut short may reach in its first interval before
+        ``force_tolerance_N`` more is a fault, N: the highest force bound of this solve, or the
+        measured normal force now if higher but not above the highest bound of the solves of
+        the last prediction interval (a force behind a falling bound: unloading).
+
+        Args:
+            obs: This call's observation.
+            estimate: This call's force estimate (its normal force), or None for the raw one.
+        """
+        highest = max((bound for _, bound in self._force_bounds_N), default=0.0)
+        normal = (
+            float(estimate.normal_force_N)
+            if estimate is not None
+            else float(np.asarray(obs.force_world_N) @ np.asarray(obs.force_direction_world))
+        )
+        return max(self._force_bound_now_N, min(normal, highest))
 
     def _model_penetration_m(self, obs: Observation, estimate: ForceEstimate) -> float:
         """phi0 of the MPC's force model: the tool's penetration into the estimated wall, m.
@@ -697,6 +748,13 @@ class MPCController(Controller):
             bounds = ctx.force_command.unloading_bound_N(times, p.force_unload_time_s)
         bounds += p.force_tolerance_N - p.force_margin_N
         force_upper, force_upper_sub = bounds[:n_p], bounds[n_p:]
+        # The highest force bound of this solve, kept over one prediction interval for
+        # _recent_force_level_N.
+        self._force_bound_now_N = float(bounds.max())
+        recent = self._force_bounds_N
+        recent.append((t, self._force_bound_now_N))
+        while recent[0][0] < t - p.prediction_dt_s - _DUE_EPS_S:
+            recent.popleft()
         stage = MPCStage(
             t_s=t,
             q0=q0,

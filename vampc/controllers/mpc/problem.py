@@ -465,14 +465,20 @@ class MPCSolution:
         deadline_plan: Which plan a solve cut short returned (``""`` otherwise):
             ``"sqp_guess"`` (the SQP's current guess, mode ``sqp``), ``"qp_iterate"`` (the
             truncated QP's last iterate), ``"qp_solution"`` (the last QP solved to tolerance,
-            mode ``sqp``), each only if it meets the hard rows (acceleration box, hard torque
-            and force rows, linearised at the last guess, within
-            :data:`~vampc.controllers.mpc.qp.HARD_FEASIBILITY_TOL`), else ``"warm_start"`` (the
-            initial guess clipped to the box).
+            mode ``sqp``), ``"warm_start"`` (the initial guess clipped to the box),
+            ``"braking"`` (:meth:`~vampc.controllers.mpc.sqp.SQPSolver.braking_plan`, when no
+            other keeps the force bound): of those that meet the hard rows (acceleration box,
+            hard torque rows, linearised at the last guess, within
+            :data:`~vampc.controllers.mpc.qp.HARD_FEASIBILITY_TOL`), the one that presses least
+            past the force rows, then of lowest merit (docs/mpc.md, "Deadline"); the warm start
+            if none meets them.
         continuation_u: For a solve cut short, the point the next call should start from
             (shifted), rad/s^2, shape (N_c, n): the furthest iterate it reached (the SQP's
             guess, or the truncated QP's iterate), clipped to the box; None otherwise (start
             from ``u``).
+        deadline_peak_force_N: For a solve cut short, the largest force the plan returned
+            predicts in its first prediction interval (its force rows, linearised at the last
+            guess), N (0 for a solve not cut short).
     """
 
     u: FloatArray
@@ -493,6 +499,7 @@ class MPCSolution:
     deadline_hit: bool = False
     deadline_plan: str = ""
     continuation_u: FloatArray | None = None
+    deadline_peak_force_N: float = 0.0
 
 
 @dataclass(frozen=True)

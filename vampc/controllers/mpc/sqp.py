@@ -64,7 +64,12 @@ if TYPE_CHECKING:
     from vampc.controllers.mpc.casadi_model import CasadiRobotModel
     from vampc.model.robot import RobotModel
 
-__all__ = ["COLD_START_BUDGET_MS", "DEADLINE_CLOCKS", "SQPSolver", "resolve_linearisation"]
+__all__ = [
+    "COLD_START_BUDGET_MS",
+    "DEADLINE_CLOCKS",
+    "SQPSolver",
+    "resolve_linearisation",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -254,6 +259,28 @@ class SQPSolver:
         self._row_families = [c for c in self.constraints if c.n_rows]
         self._soft = soft
         self._hard_rows = np.flatnonzero(~soft)
+        # The force rows (family F: grid points and sub-steps), which a solve cut short keeps
+        # as hard rows (_deadline_solution).
+        self._force_rows = np.array(
+            [
+                row
+                for c, sl in zip(self.constraints, self._slices, strict=True)
+                if c.family == "force"
+                for row in range(sl.start, sl.stop)
+            ],
+            dtype=np.intp,
+        )
+        # Of those, the rows of the first prediction interval (grid point 1 and the sub-steps
+        # inside it): what the closed loop runs of a plan before the next solve.
+        near: list[int] = []
+        for c, sl in zip(self.constraints, self._slices, strict=True):
+            if c.family == "force" and c.n_rows:
+                near.append(sl.start)  # grid point i = 1
+                sub = getattr(c, "substeps", None)
+                if sub is not None:
+                    n_p = programme.horizon_steps
+                    near += [sl.start + n_p + k for k in np.flatnonzero(sub.interval == 0)]
+        self._near_force_rows = np.array(near, dtype=np.intp)
         self._soft_rows_by_family = [
             (c.family, np.flatnonzero(c.rows.soft) + sl.start)
             for c, sl in zip(self.constraints, self._slices, strict=True)
@@ -633,30 +660,44 @@ class SQPSolver:
         candidates: tuple[FloatArray | None, FloatArray | None, FloatArray | None],
         warm_start: FloatArray,
     ) -> MPCSolution:
-        """The solution of a solve cut short by its deadline.
+        """The solution of a solve cut short by its deadline (docs/mpc.md, "Deadline").
 
-        Of ``candidates`` (the SQP's current guess if a step was taken, the last iterate of a
-        QP cut short, the last QP solution; None: absent) and ``warm_start`` (the initial plan),
-        each clipped to the box, the one of lowest model merit (:meth:`_model_merit`) among
-        those that meet the hard rows (:meth:`_hard_violation`). A truncated QP's iterate can
-        meet the hard rows and still be far from the soft ones (large slacks): the merit keeps
-        the warm start then; the warm start is also the plan when no candidate meets the hard
-        rows (the torque generator then saturates at the limits, reported as ever). The
+        The candidates: ``candidates`` (the SQP's current guess if a step was taken, the last
+        iterate of a QP cut short, the last QP solution; None: absent) and ``warm_start`` (the
+        initial plan), each clipped to the box. Of those that meet the hard rows
+        (:meth:`_hard_violation`: the box, the first step's torque rows), the plan is the one
+        that violates the force bound least (the force rows of family F, linearised at
+        ``lin``, soft in the programme but a bound the fallback must keep; a violation within
+        ``force_tolerance_N``, delta_f, counts as none), and of those the one of lowest model
+        merit (:meth:`_model_merit`): a truncated QP's iterate can meet the hard rows and still
+        be far from the soft ones (large slacks), the merit keeps the warm start then. When no
+        such plan keeps the force bound, the braking plan (:meth:`braking_plan`) is a candidate
+        too (it wins if it violates the bound less). The warm start is the plan when no
+        candidate meets the hard rows (the torque generator then saturates at the limits,
+        reported as ever); ``deadline_peak_force_N`` is :meth:`_near_peak_force` of the plan. The
         prediction is the guess's own if the plan is the guess of ``lin``, else linearised at
         it (as in RTI).
         """
-        names = ("sqp_guess", "qp_iterate", "qp_solution", "warm_start")
-        plan, name, best = warm_start, "warm_start", np.inf
-        for candidate, candidate_name in zip((*candidates, warm_start), names, strict=True):
+        names = ("sqp_guess", "qp_iterate", "qp_solution", "warm_start", "braking")
+        plans = (*candidates, warm_start, None)
+        plan, name, best = warm_start, "warm_start", (np.inf, np.inf)
+        tolerance = self.programme.force_tolerance_N
+        for candidate, candidate_name in zip(plans, names, strict=True):
+            if candidate_name == "braking" and best[0] > 0.0:
+                # The last resort, only when no other plan keeps the force bound: on merit
+                # alone it would win over every iterate with a soft row off (rho 1e6) and
+                # stall the arm.
+                candidate = self.braking_plan()
             if candidate is None or not np.all(np.isfinite(candidate)):
                 continue
             # Inside the box exactly (a QP iterate may leave it by ProxSuite's tolerance).
             clipped = np.clip(candidate, self._box_lower, self._box_upper)
             if self._hard_violation(lin, clipped) > HARD_FEASIBILITY_TOL:
                 continue
-            merit = self._model_merit(lin, stage, clipped)
-            if merit < best:
-                plan, name, best = clipped, candidate_name, merit
+            force = self._force_violation(lin, clipped)
+            key = (force if force > tolerance else 0.0, self._model_merit(lin, stage, clipped))
+            if key < best:
+                plan, name, best = clipped, candidate_name, key
         if np.array_equal(plan, lin.u_flat):
             solution = self._solution(lin, stage, cost)
         else:
@@ -673,7 +714,52 @@ class SQPSolver:
         continuation = np.clip(progress, self._box_lower, self._box_upper).reshape(
             self.programme.control_horizon_steps, self.n
         )
-        return replace(solution, deadline_plan=name, continuation_u=continuation)
+        return replace(
+            solution,
+            deadline_plan=name,
+            continuation_u=continuation,
+            deadline_peak_force_N=self._near_peak_force(lin, plan),
+        )
+
+    def braking_plan(self) -> FloatArray:
+        """The plan that brakes every joint to rest as fast as the box allows, rad/s^2,
+        shape (N_c n,) (the U layout): ``u_k = clip(-dq_k / dt, box_k)``, ``dq_{k+1} = dq_k +
+        dt u_k`` from the stage's ``dq0`` (Eq. 23's double integrator), then zero.
+
+        A candidate of a solve cut short (:meth:`_deadline_solution`): it moves the tool no
+        farther than its stopping distance, so that it keeps the force bound where a truncated
+        QP iterate or a stale warm start would press on. The stage must be set.
+        """
+        dt = self.programme.prediction_dt_s
+        n_c, n = self.programme.control_horizon_steps, self.n
+        u = np.zeros((n_c, n))
+        dq = np.array(self.predictor.dq0, dtype=np.float64)
+        lower = self._box_lower.reshape(n_c, n)
+        upper = self._box_upper.reshape(n_c, n)
+        for k in range(n_c):
+            np.clip(-dq / dt, lower[k], upper[k], out=u[k])
+            dq += dt * u[k]
+        return u.reshape(-1)
+
+    def _force_violation(self, lin: Linearisation, plan: FloatArray) -> float:
+        """Largest violation of the force rows (family F) by ``plan``, linearised at ``lin``,
+        N (0 without force rows). The rows of ``lin`` must be in the buffers."""
+        f = self._force_rows
+        if not f.shape[0]:
+            return 0.0
+        values = self._row_values[f] + self.qp.G[f] @ (plan - lin.u_flat)
+        violation = row_violation(values, self._row_lower[f], self._row_upper[f])
+        return float(np.max(violation, initial=0.0))
+
+    def _near_peak_force(self, lin: Linearisation, plan: FloatArray) -> float:
+        """The largest force ``plan`` predicts in its first prediction interval (grid point 1
+        and the sub-steps inside it: what the closed loop runs before the next solve), from the
+        force rows linearised at ``lin``, N (0 without force rows)."""
+        f = self._near_force_rows
+        if not f.shape[0]:
+            return 0.0
+        values = self._row_values[f] + self.qp.G[f] @ (plan - lin.u_flat)
+        return max(0.0, float(np.max(values)))
 
     def _soft_violation(self, lin: Linearisation, plan: FloatArray) -> FloatArray:
         """Violation of each soft row by ``plan`` (0 on the hard rows), linearised at ``lin``."""
