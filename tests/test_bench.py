@@ -158,6 +158,18 @@ def test_run_bench_refuses_bad_counts(options: dict, message: str) -> None:
         run_bench(None, duration_s=0.1, ipopt=False, **options)
 
 
+def test_a_reference_run_that_stops_says_so(bench_result: dict, write_scenario) -> None:
+    assert bench_result["controlled_stop"] is None  # the paper case runs on
+    # A 1 N safety force limit: the contact the 10 N command makes (from 2 s) ends in the stop.
+    path = write_scenario({"safety.force_limit_N": 1.0})
+    r = run_bench(path, repeats=1, duration_s=2.4, ipopt=False, sqp_converged=False)
+    stop = r["controlled_stop"]
+    assert 2.0 < stop["time_s"] < 2.4 and stop["reason"].startswith("measured force")
+    assert r["mpc_calls"] < 120  # 2.4 s at 50 Hz: the steps after the stop are not the MPC's
+    runs = [copy.deepcopy(r), copy.deepcopy(bench_result)]
+    assert median_of_runs(runs)["controlled_stop"] == stop  # the first run's when mixed
+
+
 def test_median_of_runs(bench_result: dict) -> None:
     runs = [copy.deepcopy(bench_result) for _ in range(3)]
     for run, factor, misses in zip(runs, (1.0, 3.0, 0.5), (0, 5, 2), strict=True):

@@ -48,7 +48,9 @@ solver calls them, on the same data.
 
 Writes ``DIR/bench.json``: one scenario's result (``mpc_step_ms: {proxsuite: {...}, ipopt:
 {...}}``, ``bare_qp_ms``, ``overhead_ratio``, ``deadline_misses``, ``breakdown``,
-``closed_loop_realtime_factor``, the targets of issue 10 and the machine), or with ``--all``
+``closed_loop_realtime_factor``, ``controlled_stop`` (``{"time_s", "reason"}`` if the reference run
+ended in the controlled stop, e.g. under a budget it cannot keep; else None), the targets of
+issue 10 and the machine), or with ``--all``
 ``{"scenarios": {name: result, ...}, ...}``. ``--runs K`` runs each bench K times and writes the
 median of every number over the runs (the targets are checked on the medians).
 """
@@ -450,6 +452,7 @@ def run_bench(
         "closed_loop_realtime_factor": rtf,
         "closed_loop_wall_s": log.wall_time_s,
         "closed_loop_simulated_s": duration,
+        "controlled_stop": _controlled_stop(log),
     }
     if result["mode"] != "sqp" and sqp_converged:
         # The same steps with the SQP iterated to its tolerance (the controller's other mode).
@@ -533,8 +536,20 @@ def check_targets(result: dict[str, Any]) -> dict[str, dict[str, Any]]:
     return out
 
 
+def _controlled_stop(log: Any) -> dict[str, Any] | None:
+    """The reference run's controlled stop (``{"time_s", "reason"}``), or None if it ran on: a
+    budget that cuts the solves short may end the run early (docs/mpc.md "Deadline"), and a
+    bench of such a run times fewer MPC steps."""
+    for event in log.events:
+        if event.get("kind") == "controlled_stop":
+            return {"time_s": float(event["t_s"]), "reason": str(event.get("reason", ""))}
+    return None
+
+
 def _median_value(values: list[Any]) -> Any:
     first = values[0]
+    if any(v is None for v in values):  # absent in some runs (a controlled stop): the first's
+        return first
     if isinstance(first, dict):
         return {k: _median_value([v[k] for v in values if k in v]) for k in first}
     if isinstance(first, bool) or not isinstance(first, int | float):
@@ -606,6 +621,12 @@ def _print_result(result: dict[str, Any]) -> None:
         f"  in-loop MPC step      {dist(loop)}; closed loop "
         f"{result['closed_loop_realtime_factor']:.1f}x real time"
     )
+    stop = result.get("controlled_stop")
+    if stop is not None:
+        print(
+            f"  closed loop: controlled stop at {stop['time_s']:.3f} s ({stop['reason']}): "
+            "fewer MPC steps timed"
+        )
     print(
         f"  deadline {result['deadline_ms']:.3g} ms: {result['deadline_misses']} misses in the "
         f"loop, {result['deadline_misses_replay']} in the replay; {result['deadline_events']} "
