@@ -175,8 +175,8 @@ class MPCControllerParams(MPCProgrammeParams):
             left it behind but under the highest bound of the last prediction interval), the
             controller asks for the controlled stop (``STOP_REQUEST``; docs/mpc.md
             "Deadline"), or None (YAML ``null``) for never. Not in the paper: a budget the QP
-            does not fit in otherwise ends in a plan that presses on (the UR5 at N = 20 with
-            5 ms: 7.6-190 N past a 10 N command).
+            does not fit in otherwise ends in plans that press on (the UR5 at N = 20 with
+            5 ms: 18-190 N past a 10 N command, docs/mpc.md).
     """
 
     #: Keys of the former flat layout -> their place now (refused with that message).

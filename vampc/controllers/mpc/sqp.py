@@ -259,8 +259,8 @@ class SQPSolver:
         self._row_families = [c for c in self.constraints if c.n_rows]
         self._soft = soft
         self._hard_rows = np.flatnonzero(~soft)
-        # The force rows (family F: grid points and sub-steps), which a solve cut short keeps
-        # as hard rows (_deadline_solution).
+        # The force rows (family F: grid points and sub-steps), which the plan of a solve cut
+        # short keeps before its merit (_deadline_solution).
         self._force_rows = np.array(
             [
                 row
