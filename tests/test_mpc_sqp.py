@@ -220,6 +220,44 @@ def test_soft_qp_relaxes_only_soft_rows() -> None:
         SoftQP(1, np.array([True]), slack_penalty=0.0)
 
 
+def test_a_hard_stage_out_of_iterations_continues_when_no_slack_is_needed() -> None:
+    # A random strictly convex QP with soft rows that bind (multipliers well below rho), which
+    # the hard stage solves in 5 outer iterations from cold: capped at 3 it runs out with every
+    # multiplier within the penalty, so it runs once more from its iterate (3 more) instead of
+    # the elastic QP, and gives the uncapped hard stage's solution.
+    rng = np.random.default_rng(1)
+    n, r = 10, 20
+    a = rng.standard_normal((n, n))
+    g = rng.standard_normal(n) * 10.0
+    rows = rng.standard_normal((r, n))
+
+    def build(hard_cap: int) -> SoftQP:
+        qp = SoftQP(n, np.ones(r, dtype=bool), slack_penalty=1e6, hard_max_iterations=hard_cap)
+        qp.H[:] = a @ a.T + np.eye(n)
+        qp.g[:] = g
+        qp.G[:] = rows
+        qp.upper[:] = 1.0
+        qp.box_lower[:], qp.box_upper[:] = -10.0, 10.0
+        return qp
+
+    full = build(50)
+    reference = full.solve()
+    assert full.hard_solver.n_solves == 1 and full.hard_solver.qp.results.info.iter_ext > 3
+    capped = build(3)
+    res = capped.solve()
+    # Two hard-stage solves (the capped one, its continuation), no elastic one.
+    assert capped.hard_solver.n_solves == 2 and capped.elastic_solver.n_solves == 0
+    assert reference.status == res.status == "solved"
+    assert not reference.elastic and not res.elastic
+    np.testing.assert_allclose(res.u, reference.u, atol=1e-5)
+    # Rows no plan can meet in the box: the elastic stage runs after at most one continuation
+    # (here one: 6 outer iterations leave the multipliers under rho = 1e6).
+    qp = build(3)
+    qp.lower[:] = 50.0
+    qp.upper[:] = 60.0
+    assert qp.solve().elastic and qp.hard_solver.n_solves == 2
+
+
 def test_soft_qp_penalises_each_row_with_its_own_rho() -> None:
     # min (u - 3)^2 + rho_a max(0, u) + rho_b max(0, u - 1) (rows u <= 0 and u <= 1, soft).
     def solve(penalty):

@@ -19,7 +19,9 @@ It is solved in two stages with two ProxSuite objects, both allocated once:
 1. the *hard* QP (no slacks, every row hard; n = N_c n variables). If it is solved and every
    soft row's multiplier satisfies ``|z_r| <= rho_r``, its solution with ``sigma = 0`` satisfies
    the KKT conditions of the L1 problem above, so it *is* the L1 solution (exact penalty);
-   (``rho_r``: the penalty of row r; one for all rows, or one per row);
+   (``rho_r``: the penalty of row r; one for all rows, or one per row). If it runs out of its
+   iterations with every such multiplier within its penalty, it runs once more from its iterate
+   (no slack is needed, only iterations);
 2. otherwise the *elastic* QP with one slack per soft row (a two-sided row is split into its
    two one-sided rows sharing the slack), a tiny Hessian regularisation on the slacks.
 
@@ -581,7 +583,9 @@ class SoftQP:
         max_iterations: ProxSuite iteration cap of the elastic stage.
         hard_max_iterations: ProxSuite iteration cap of the hard stage: ProxSuite does not always
             detect an infeasible hard stage, and a feasible one converges in a few iterations
-            when warm-started, so a low cap hands over to the elastic stage quickly.
+            when warm-started, so a low cap hands over to the elastic stage quickly. A hard
+            stage out of its cap with every soft row's multiplier within its penalty (its L1
+            solution needs no slack) runs once more from its iterate before that.
         clock: The clock of the deadline, s (default :data:`DEADLINE_CLOCK`; shared with both
             ProxSuite solvers).
 
@@ -727,6 +731,21 @@ class SoftQP:
             elapsed += res.solve_time_ms
             if res.deadline_hit:
                 return self._deadline_result(res.x, None, False, iterations, elapsed)
+            if (
+                res.status == "max_iter_reached"
+                and self.n_slacks
+                and np.isfinite(res.x).all()
+                and self._multipliers_within_penalty(res.z, inv)
+            ):
+                # Out of iterations with every soft row's multiplier within its penalty: the
+                # L1 solution needs no slack, only more iterations of this QP: once more from
+                # its iterate (the Panda at N = 20: 1-24 more outer iterations, 1-5 ms), not the
+                # elastic QP (752 variables, 2 s each, and no slack in its solution).
+                res = self.hard_solver.solve(h, res.x, deadline_s=deadline_s)
+                iterations += res.iterations
+                elapsed += res.solve_time_ms
+                if res.deadline_hit:
+                    return self._deadline_result(res.x, None, False, iterations, elapsed)
             # Multipliers of the original rows: z_r = z_scaled,r / ||G_r||.
             if (
                 res.solved
