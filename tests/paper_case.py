@@ -81,3 +81,13 @@ def paper_context(
     )
     values.update(overrides)
     return ControllerContext(**values)
+
+
+def near_wall(robot: RobotModel, offset_x_m: float, speed_x_m_s: float):
+    """(q, dq) with the tip ``offset_x_m`` from P1 along x, moving along x at ``speed_x_m_s``."""
+    q = Q_P1.copy()
+    for _ in range(20):  # Newton on the tip position
+        err = np.array([1.5 + offset_x_m, 0.4]) - robot.ee_position(q)[:2]
+        q = q + np.linalg.solve(robot.ee_jacobian(q)[:2], err)
+    dq = np.linalg.solve(robot.ee_jacobian(q)[:2], np.array([speed_x_m_s, 0.0]))
+    return q, dq

@@ -6,7 +6,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from paper_case import DIRECTION, Q_P1, Q_START, paper_context, paper_features, paper_wall
+from paper_case import (
+    DIRECTION,
+    Q_START,
+    near_wall,
+    paper_context,
+    paper_features,
+    paper_wall,
+)
 from test_mpc_prediction import stage_for as paper_stage
 from ur5_case import ur5_eye_in_hand_features
 
@@ -43,16 +50,6 @@ def assert_same_linearisation(got: Linearisation, expected: Linearisation) -> No
         np.testing.assert_allclose(a[finite], b[finite], rtol=0.0, atol=1e-11 * scale, err_msg=name)
     assert got.has_force_model == expected.has_force_model
     assert got.contact_stiffness_N_per_m == expected.contact_stiffness_N_per_m
-
-
-def near_wall(robot: RobotModel, offset_x_m: float, speed_x_m_s: float):
-    """(q, dq) with the tip ``offset_x_m`` from P1 along x, moving along x at ``speed_x_m_s``."""
-    q = Q_P1.copy()
-    for _ in range(20):  # Newton on the tip position
-        err = np.array([1.5 + offset_x_m, 0.4]) - robot.ee_position(q)[:2]
-        q = q + np.linalg.solve(robot.ee_jacobian(q)[:2], err)
-    dq = np.linalg.solve(robot.ee_jacobian(q)[:2], np.array([speed_x_m_s, 0.0]))
-    return q, dq
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from paper_case import DIRECTION, Q_P1, Q_START, paper_features, paper_wall
+from paper_case import DIRECTION, Q_P1, Q_START, near_wall, paper_features, paper_wall
 from ur5_case import ur5_eye_in_hand_features, ur5_eye_to_hand_features
 
 from vampc.controllers.mpc.prediction import (
@@ -23,16 +23,6 @@ from vampc.model.features import PointFeatures
 from vampc.model.robot import RobotModel
 
 MPC_TIMES_S = (0.02, 0.04, 0.06, 0.08)  # the controller's MPC times inside the first interval
-
-
-def near_wall(robot: RobotModel, offset_x_m: float, speed_x_m_s: float):
-    """(q, dq) with the tip ``offset_x_m`` from P1 along x, moving along x at ``speed_x_m_s``."""
-    q = Q_P1.copy()
-    for _ in range(20):  # Newton on the tip position
-        err = np.array([1.5 + offset_x_m, 0.4]) - robot.ee_position(q)[:2]
-        q = q + np.linalg.solve(robot.ee_jacobian(q)[:2], err)
-    dq = np.linalg.solve(robot.ee_jacobian(q)[:2], np.array([speed_x_m_s, 0.0]))
-    return q, dq
 
 
 def stage_for(features: PointFeatures, q0, dq0, force=(0.0, 0.0, 0.0), n_p=6) -> MPCStage:
