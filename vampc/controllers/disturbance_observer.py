@@ -65,8 +65,6 @@ if TYPE_CHECKING:
 
 __all__ = ["DisturbanceObserver", "DisturbanceObserverParams"]
 
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-
 
 def _excess(tau_Nm: float, limit_Nm: float) -> float:
     """``|tau| - limit`` of one joint, N m."""
@@ -249,12 +247,11 @@ class DisturbanceObserver:
         Returns:
             ``-J^T F`` (zeros, without a Jacobian, when ``F = 0``), a new array.
         """
-        fx, fy, fz = np.asarray(force_world_N, dtype=float).tolist()
+        force = np.asarray(force_world_N, dtype=float)
+        fx, fy, fz = force.tolist()
         if fx == 0.0 and fy == 0.0 and fz == 0.0:
             return np.zeros(self.n)
-        robot = self.robot
-        jac = pin.computeFrameJacobian(robot.model, robot.data, q, robot.ee_frame_id, _LWA)[:3]
-        return np.asarray(-(jac.T @ np.array([fx, fy, fz])), dtype=float)
+        return -self.robot.ee_force_torque_unchecked(q, force)  # the torque generator's J^T F
 
     def compensated_torque(
         self,
