@@ -507,7 +507,6 @@ class MPCController(Controller):
         # (deadline_stop_solves), and the force bounds of the recent solves (time, highest).
         self._force_unsafe_solves = 0
         self._force_bounds_N: deque[tuple[float, float]] = deque()
-        self._force_bound_now_N = 0.0
 
     def step(self, obs: Observation) -> ControlOutput:
         """One call at the plant rate: admittance, MPC when due, torque generator.
@@ -654,13 +653,14 @@ class MPCController(Controller):
             obs: This call's observation.
             estimate: This call's force estimate (its normal force), or None for the raw one.
         """
-        highest = max((bound for _, bound in self._force_bounds_N), default=0.0)
+        recent = self._force_bounds_N  # this solve's last: _solve ran before this call
+        highest = max(bound for _, bound in recent)
         normal = (
             float(estimate.normal_force_N)
             if estimate is not None
             else float(np.asarray(obs.force_world_N) @ np.asarray(obs.force_direction_world))
         )
-        return max(self._force_bound_now_N, min(normal, highest))
+        return max(recent[-1][1], min(normal, highest))
 
     def _model_penetration_m(self, obs: Observation, estimate: ForceEstimate) -> float:
         """phi0 of the MPC's force model: the tool's penetration into the estimated wall, m.
@@ -749,10 +749,9 @@ class MPCController(Controller):
         bounds += p.force_tolerance_N - p.force_margin_N
         force_upper, force_upper_sub = bounds[:n_p], bounds[n_p:]
         # The highest force bound of this solve, kept over one prediction interval for
-        # _recent_force_level_N.
-        self._force_bound_now_N = float(bounds.max())
+        # _recent_force_level_N (the newest last).
         recent = self._force_bounds_N
-        recent.append((t, self._force_bound_now_N))
+        recent.append((t, float(bounds.max())))
         while recent[0][0] < t - p.prediction_dt_s - _DUE_EPS_S:
             recent.popleft()
         stage = MPCStage(

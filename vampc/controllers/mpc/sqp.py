@@ -259,28 +259,20 @@ class SQPSolver:
         self._row_families = [c for c in self.constraints if c.n_rows]
         self._soft = soft
         self._hard_rows = np.flatnonzero(~soft)
-        # The force rows (family F: grid points and sub-steps), which the plan of a solve cut
-        # short keeps before its merit (_deadline_solution).
-        self._force_rows = np.array(
-            [
-                row
-                for c, sl in zip(self.constraints, self._slices, strict=True)
-                if c.family == "force"
-                for row in range(sl.start, sl.stop)
-            ],
-            dtype=np.intp,
-        )
-        # Of those, the rows of the first prediction interval (grid point 1 and the sub-steps
-        # inside it): what the closed loop runs of a plan before the next solve.
-        near: list[int] = []
+        # The force rows (family F: the grid points, then the sub-steps), which the plan of a
+        # solve cut short keeps before its merit (_deadline_solution), and of those the rows of
+        # the first prediction interval (grid point 1 and the sub-steps inside it: what the
+        # closed loop runs of a plan before the next solve; _near_peak_force).
+        self._force_rows = self._near_force_rows = np.zeros(0, dtype=np.intp)
         for c, sl in zip(self.constraints, self._slices, strict=True):
             if c.family == "force" and c.n_rows:
-                near.append(sl.start)  # grid point i = 1
+                self._force_rows = np.arange(sl.start, sl.stop)
+                near = [sl.start]  # grid point i = 1
                 sub = getattr(c, "substeps", None)
                 if sub is not None:
                     n_p = programme.horizon_steps
                     near += [sl.start + n_p + k for k in np.flatnonzero(sub.interval == 0)]
-        self._near_force_rows = np.array(near, dtype=np.intp)
+                self._near_force_rows = np.array(near, dtype=np.intp)
         self._soft_rows_by_family = [
             (c.family, np.flatnonzero(c.rows.soft) + sl.start)
             for c, sl in zip(self.constraints, self._slices, strict=True)
@@ -747,7 +739,7 @@ class SQPSolver:
         f = self._force_rows
         if not f.shape[0]:
             return 0.0
-        values = self._row_values[f] + self.qp.G[f] @ (plan - lin.u_flat)
+        values = self._rows_at(lin, plan, f)
         violation = row_violation(values, self._row_lower[f], self._row_upper[f])
         return float(np.max(violation, initial=0.0))
 
@@ -758,8 +750,7 @@ class SQPSolver:
         f = self._near_force_rows
         if not f.shape[0]:
             return 0.0
-        values = self._row_values[f] + self.qp.G[f] @ (plan - lin.u_flat)
-        return max(0.0, float(np.max(values)))
+        return max(0.0, float(np.max(self._rows_at(lin, plan, f))))
 
     def _soft_violation(self, lin: Linearisation, plan: FloatArray) -> FloatArray:
         """Violation of each soft row by ``plan`` (0 on the hard rows), linearised at ``lin``."""
@@ -781,10 +772,16 @@ class SQPSolver:
         worst = float(np.max(row_violation(plan, self._box_lower, self._box_upper), initial=0.0))
         h = self._hard_rows
         if h.shape[0]:
-            values = self._row_values[h] + self.qp.G[h] @ (plan - lin.u_flat)
-            viol = row_violation(values, self._row_lower[h], self._row_upper[h])
+            viol = row_violation(
+                self._rows_at(lin, plan, h), self._row_lower[h], self._row_upper[h]
+            )
             worst = max(worst, float(np.max(viol, initial=0.0)))
         return worst
+
+    def _rows_at(self, lin: Linearisation, plan: FloatArray, rows: NDArray[np.intp]) -> FloatArray:
+        """The values of ``rows`` at ``plan``, linearised at ``lin`` (row units; the rows of
+        ``lin`` must be in the buffers)."""
+        return self._row_values[rows] + self.qp.G[rows] @ (plan - lin.u_flat)
 
     def _family_max(self, per_row: FloatArray) -> dict[str, float]:
         """Largest value of ``per_row`` over each family's soft rows."""
