@@ -71,3 +71,48 @@ def test_full_run_converges_presses_and_keeps_the_bounds(
     # it slid along the line while pressing (the polishing pass)
     y_m = log.position_world[:, 1]
     assert y_m[pressing][-1] - y_m[pressing][0] > 0.01
+
+
+# -- all 7 joints: the posture term (scenarios/panda_7dof_eye_in_hand.yaml) -------------------
+
+SCENARIO_7 = SCENARIO.with_name("panda_7dof_eye_in_hand.yaml")
+
+
+def _excursion_rad(log: Log) -> float:
+    """The largest distance of any joint from its start, rad."""
+    return float(np.abs(log.q - log.q[0]).max())
+
+
+def test_seven_joints_with_the_posture_term_press_and_keep_the_bounds() -> None:
+    """The camera pose pins 6 of the 7 joints; the posture term holds the seventh: the pass
+    converges, presses within delta_f, settles at F_d and releases, every joint within 0.8 rad
+    of its start (without the term the self-motion takes joint 1 to its limit: the slow test
+    below)."""
+    scenario = load_scenario(SCENARIO_7)
+    assert scenario.robot.n == 7
+    log = simulate(scenario)
+    metrics = compute_metrics(log, scenario)
+    assert log.status == "completed"
+    assert not [e for e in log.events if e["kind"] == "controlled_stop"]
+    assert metrics["convergence_time_s"] is not None and metrics["convergence_time_s"] < 1.5
+    assert metrics["torque_limit_violation_Nm"] == 0.0
+    assert metrics["image_bound_violation_px"] == 0.0
+    assert metrics["force_overshoot_N"] <= DELTA_F_N + OVERSHOOT_TOL_N
+    assert abs(metrics["settled_force_error_N"]) < 0.2
+    assert metrics["release_time_s"] is not None and metrics["release_time_s"] < 0.3
+    assert _excursion_rad(log) < 0.8
+
+
+@pytest.mark.slow
+def test_seven_joints_without_the_posture_term_drift_to_a_stop() -> None:
+    """The motivation of the posture term: with q_posture 0 the self-motion drifts until joint 1
+    reaches its position limit and the safety supervisor stops the run (at 3.0 s), before the
+    force is built up."""
+    from vampc.sim.loop import build_controller
+
+    scenario = load_scenario(SCENARIO_7)
+    log = simulate(scenario, build_controller(scenario, params={"q_posture": 0.0}))
+    stops = [e for e in log.events if e["kind"] == "controlled_stop"]
+    assert stops and "joint 1 position" in stops[0]["reason"] and stops[0]["t_s"] < 4.0
+    assert _excursion_rad(log) > 1.5
+    assert compute_metrics(log, scenario)["settled_force_error_N"] < -5.0

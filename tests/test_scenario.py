@@ -226,7 +226,7 @@ def test_a_missing_path_is_not_taken_for_a_shipped_name(tmp_path: Path) -> None:
         tmp_path / "two_link_paper",
         None,
         r"scenario file not found, nor a shipped scenario name "
-        r"\(shipped: panda_eye_in_hand, two_link_paper, ",
+        r"\(shipped: panda_7dof_eye_in_hand, panda_eye_in_hand, two_link_paper, ",
     )
 
 

@@ -78,7 +78,14 @@ from vampc.controllers.mpc.substeps import force_substep_schedule
 from vampc.controllers.torque_generator import TorqueGenerator
 from vampc.errors import ConfigError, ControllerError
 from vampc.model.contact import find_contact_plane
-from vampc.params import Bool, NonNegativeNum, PositiveInt, PositiveNum, params_dataclass
+from vampc.params import (
+    Bool,
+    FiniteNum,
+    NonNegativeNum,
+    PositiveInt,
+    PositiveNum,
+    params_dataclass,
+)
 
 __all__ = [
     "SOLVERS",
@@ -177,6 +184,9 @@ class MPCControllerParams(MPCProgrammeParams):
             "Deadline"), or None (YAML ``null``) for never. Not in the paper: a budget the QP
             does not fit in otherwise ends in plans that press on (the UR5 at N = 20 with
             5 ms: 18-190 N past a 10 N command, docs/mpc.md).
+        posture_q_rad: The posture q_p of the posture term (``q_posture``), rad, one value per
+            active joint; None (YAML ``null``): the joints measured at the first MPC solve
+            after a reset (the start posture). Unused when ``q_posture`` is 0.
     """
 
     #: Keys of the former flat layout -> their place now (refused with that message).
@@ -200,6 +210,7 @@ class MPCControllerParams(MPCProgrammeParams):
     sqp: SQPSettings = SQPSettings()
     disturbance_observer: DisturbanceObserverParams | None = DisturbanceObserverParams()
     deadline_stop_solves: PositiveInt | None = 3
+    posture_q_rad: tuple[FiniteNum, ...] | None = None
 
     @model_validator(mode="after")
     def _force_path_consistent(self) -> MPCControllerParams:
@@ -437,7 +448,18 @@ class MPCController(Controller):
             rate_Hz=p.rate_Hz,
             depth_rows=depths_vary(context.features),
         )
+        if p.posture_q_rad is not None and len(p.posture_q_rad) != context.robot.n:
+            raise ConfigError(
+                f"must have one value per active joint ({context.robot.n}), got "
+                f"{len(p.posture_q_rad)}",
+                key="posture_q_rad",
+                value=list(p.posture_q_rad),
+            )
         self.programme = p.programme(torque_and_force=self.torque_and_force)
+        # q_p of the posture term: the parameter's, else the first solve's measured joints.
+        self._posture_param = (
+            None if p.posture_q_rad is None else np.array(p.posture_q_rad, dtype=float)
+        )
         self.solver: MPCSolver = make_solver(context, self.programme, p)
         self.torque_generator = TorqueGenerator(context.robot, context.torque_limit_Nm)
         self.admittance = (
@@ -507,6 +529,7 @@ class MPCController(Controller):
         # (deadline_stop_solves), and the force bounds of the recent solves (time, highest).
         self._force_unsafe_solves = 0
         self._force_bounds_N: deque[tuple[float, float]] = deque()
+        self._posture_q = self._posture_param
 
     def step(self, obs: Observation) -> ControlOutput:
         """One call at the plant rate: admittance, MPC when due, torque generator.
@@ -528,7 +551,9 @@ class MPCController(Controller):
             self._frame_time_s = obs.camera_time_s
             if self.params.feature_offset_time_constant_s > 0.0:
                 model_px = self.context.features.features(self._q_frame)
-                if obs.camera_q is None:
+                # The same joints (no latency, or the frame taken at this call): the same model
+                # features (one evaluation instead of two, the MPC's s0 below).
+                if obs.camera_q is None or self._q_frame.tolist() == q.tolist():
                     model_px_at_q = model_px
                 self._feature_offset_px = feature_offset_step_px(
                     self._feature_offset_px,
@@ -642,6 +667,16 @@ class MPCController(Controller):
                         f"obs.{name} must be {self._joints_shape[0]} finite values, got {value}"
                     )
         return q, dq
+
+    def _stage_posture(self, q0: FloatArray) -> FloatArray | None:
+        """q_p of this solve's posture term (None without the term): ``posture_q_rad``, else
+        the joints of the first solve since the last reset."""
+        if self.programme.q_posture == 0.0:
+            return None
+        if self._posture_q is None:
+            self._posture_q = q0.copy()
+            self._posture_q.setflags(write=False)
+        return self._posture_q
 
     def _recent_force_level_N(self, obs: Observation, estimate: ForceEstimate | None) -> float:
         """The force a plan of a solve cut short may reach in its first interval before
@@ -784,6 +819,7 @@ class MPCController(Controller):
                 if self.disturbance_observer is None
                 else -self.disturbance_observer.estimate_Nm
             ),
+            posture_q_rad=self._stage_posture(q0),
         )
         guess = None
         if self.solution is not None:

@@ -14,7 +14,9 @@ the same URDF):
   ``phi_i = phi0 + d . (p(q_i) - p(q0))`` and ``F_i = K max(0, phi_i)`` (``phi0`` and ``K``
   the stage's ``initial_penetration_m`` and ``contact_stiffness_N_per_m``, or where None the
   measured or model penetration and the programme's ``k_fm_N_per_m``, as in the predictor);
-- cost (Eq. 21): ``sum_{i=1}^{N_p} q_x |s_i - s_r,i|^2 + sum_{i<N_c} q_u |u_i|^2`` plus
+- cost (Eq. 21): ``sum_{i=1}^{N_p} q_x |s_i - s_r,i|^2 + sum_{i<N_c} q_u |u_i|^2`` (with
+  ``q_posture > 0`` also the posture term ``q_posture sum_{i=1}^{N_p} |R (q_i - q_p)|^2`` of
+  :mod:`~vampc.controllers.mpc.posture`, R and q_p parameters) plus
   ``sum rho_f slack`` (``rho_f``: the slack's family's penalty,
   ``MPCProgrammeParams.family_slack_penalty``);
 - hard rows: the acceleration box (Eq. 22b, 30; as variable bounds) and the torque rows of step 0
@@ -45,6 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vampc.controllers.mpc.constraints import torque_row_bounds_Nm
+from vampc.controllers.mpc.posture import posture_weight_sqrt
 from vampc.controllers.mpc.prediction import find_contact_plane
 from vampc.controllers.mpc.problem import (
     CONSTRAINT_FAMILIES,
@@ -225,6 +228,11 @@ class IpoptSolver:
         stiffness = cs.SX.sym("stiffness")  # the stiffness K of the force model, N/m
         s_ref = cs.SX.sym("s_ref", m, n_p)  # column i-1 = s_r,i
         p = cs.vertcat(q0, dq0, s0, direction, phi0, has_force, stiffness, cs.vec(s_ref))
+        # The posture term (q_posture > 0): its R (vec, column-major) and q_p, after the rest.
+        posture_r = cs.SX.sym("posture_r", n, n)
+        posture_q = cs.SX.sym("posture_q", n)
+        if prog.q_posture > 0.0:
+            p = cs.vertcat(p, cs.vec(posture_r), posture_q)
         self._n_params = int(p.numel())
         self._stiffness_index = 2 * n + m + 5  # K in p
 
@@ -267,6 +275,10 @@ class IpoptSolver:
             cost += prog.q_x * cs.dot(error, error)
         for i in range(n_c):
             cost += prog.q_u * cs.dot(u_all[:, i], u_all[:, i])
+        if prog.q_posture > 0.0:  # docs/mpc.md "Posture" (posture.posture_cost)
+            for i in range(1, n_p + 1):
+                error = posture_r @ (q_pred[i] - posture_q)
+                cost += prog.q_posture * cs.dot(error, error)
         terminal_error = s_pred[n_p] - s_ref[:, n_p - 1]
         terminal_norm = cs.sqrt(cs.dot(terminal_error, terminal_error) + _TERMINAL_EPS_PX2)
 
@@ -587,6 +599,12 @@ class IpoptSolver:
                 s_ref.ravel(),
             ]
         )  # s_ref.ravel() of (N_p, m) row-major == vec of the (m, N_p) symbol
+        if self.programme.q_posture > 0.0:
+            weight_sqrt = posture_weight_sqrt(self.context.features.jacobian(q0))
+            posture = q0 if stage.posture_q_rad is None else stage.posture_q_rad
+            p = np.concatenate(
+                [p, weight_sqrt.ravel(order="F"), np.asarray(posture, dtype=np.float64)]
+            )
         ubg = self._ubg.copy()
         if self._force_g_rows.size:
             bounds = np.concatenate([force_upper, force_upper_sub])

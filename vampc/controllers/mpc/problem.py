@@ -139,6 +139,12 @@ class MPCProgrammeParams:
             guess is below this, m (> ``min_depth_m``); elsewhere it is an empty row
             (``-inf <= 0 <= inf``), so that plans with every depth above it are those of the
             programme without the rows, bit for bit.
+        q_posture: Weight of the posture term, 1/rad^2 (>= 0; 0: none, the paper's cost): ``J +=
+            q_posture sum_{i=1}^{N_p} (q_i - q_p)^T W (q_i - q_p)`` with W the damped projector
+            onto the joint motion the features do not see at the measured joints
+            (:mod:`~vampc.controllers.mpc.posture`, docs/mpc.md "Posture") and q_p the stage's
+            ``posture_q_rad``. Not in the paper: it holds the self-motion of a joint chain the
+            features do not pin (a 7-joint arm with a camera pose); 100 on the 7-joint Panda.
     """
 
     horizon_steps: PositiveInt = 6
@@ -158,6 +164,7 @@ class MPCProgrammeParams:
     min_depth_m: PositiveNum = 0.02
     depth_slack_penalty_per_m: PositiveNum = 1e9
     depth_activation_m: PositiveNum = 0.05
+    q_posture: NonNegativeNum = 0.0
 
     @field_validator("control_horizon_steps")
     @classmethod
@@ -422,6 +429,8 @@ class MPCStage:
         torque_offset_Nm: What the controller adds to the torque generator's command, N m, shape
             (n,), held over the horizon (the disturbance observer's ``-r``): the applied torque
             is ``T + offset``, so the torque rows (Eq. 24-25) bound ``T_i + offset``. None: zeros.
+        posture_q_rad: The posture q_p of the posture term (``MPCProgrammeParams.q_posture``),
+            rad, shape (n,). None: ``q0``. Unused when ``q_posture`` is 0.
     """
 
     t_s: float
@@ -436,6 +445,7 @@ class MPCStage:
     initial_penetration_m: float | None = None
     contact_stiffness_N_per_m: float | None = None
     torque_offset_Nm: FloatArray | None = None
+    posture_q_rad: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -703,9 +713,11 @@ def check_stage(
         ("force_upper_N", stage.force_upper_N, (n_p,), False),
         ("force_upper_substeps_N", stage.force_upper_substeps_N, (n_sub,), False),
         ("torque_offset_Nm", stage.torque_offset_Nm, (n,), True),
+        ("posture_q_rad", stage.posture_q_rad, (n,), True),
     )
+    optional = ("force_upper_substeps_N", "torque_offset_Nm", "posture_q_rad")
     for name, value, shape, finite in arrays:
-        if value is None and name in ("force_upper_substeps_N", "torque_offset_Nm"):
+        if value is None and name in optional:
             continue
         arr = np.asarray(value, dtype=np.float64)
         if arr.shape != shape:

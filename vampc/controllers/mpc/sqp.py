@@ -47,6 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vampc.controllers.mpc.constraints import MPCConstraint, build_constraints, row_violation
+from vampc.controllers.mpc.posture import add_posture_to_qp, posture_cost, posture_weight_sqrt
 from vampc.controllers.mpc.prediction import Linearisation, Predictor, predict_states
 from vampc.controllers.mpc.problem import (
     AUTO_CASADI_MAX_JOINTS,
@@ -281,6 +282,12 @@ class SQPSolver:
         # active_slacks when the QP needed no slack (its hard stage solved it).
         self._no_slacks = {family: 0.0 for family, _ in self._soft_rows_by_family}
         self._hess_reg = 2.0 * programme.q_u * self._scale * np.eye(self.n_u)
+        # The posture term (docs/mpc.md "Posture"; q_posture 0: none): its R and q_p, set per
+        # stage by _set_posture, and S_q,1 .. S_q,N_p.
+        self._posture = programme.q_posture > 0.0
+        self._posture_r = np.eye(self.n)
+        self._posture_q = np.zeros(self.n)
+        self._posture_s = p.matrices.q_from_u[1:]
         # Exact violations of the current guess and of the trial (swapped on acceptance), and the
         # line search's tolerances (see _merit_value).
         self._viol = np.zeros(self.n_rows)
@@ -323,6 +330,7 @@ class SQPSolver:
             return self._solve_rti(stage, initial_guess, start, deadline)
         p = self.predictor
         p.set_stage(stage)
+        self._set_posture(stage)
         u = self._initial_plan(initial_guess)
         u_start = u.copy()
         lin = p.linearise(u, self._lin)
@@ -426,6 +434,7 @@ class SQPSolver:
                 f"got {u.shape}"
             )
         self.predictor.set_stage(stage)
+        self._set_posture(stage)
         lin = self.predictor.linearise(u.reshape(-1).copy(), self._eval)
         cost = self._cost(lin, stage)
         violations: dict[str, float] = {}
@@ -476,6 +485,7 @@ class SQPSolver:
         p = self.predictor
         prior_start = self.clock() if deadline is not None and not self._after_qp_measured else 0.0
         p.set_stage(stage)
+        self._set_posture(stage)
         u = self._initial_plan(initial_guess)
         lin = p.linearise(u, self._lin)
         self._rows(lin, stage)
@@ -560,19 +570,38 @@ class SQPSolver:
         np.minimum(u, self._box_upper, out=u)
         return u
 
+    def _set_posture(self, stage: MPCStage) -> None:
+        """R and q_p of the posture term for ``stage`` (nothing without the term)."""
+        if not self._posture:
+            return
+        q0 = stage.q0
+        self._posture_r = posture_weight_sqrt(self.context.features.jacobian(q0))
+        q_p = q0 if stage.posture_q_rad is None else stage.posture_q_rad
+        self._posture_q = np.asarray(q_p, dtype=np.float64)
+
     def _cost(self, lin: Linearisation, stage: MPCStage) -> float:
-        """J of Eq. 21 (without slacks) at the guess of ``lin``."""
+        """J of Eq. 21 (without slacks) at the guess of ``lin``, with the posture term."""
         e = lin.s[1:] - stage.reference_features_px
-        return float(
+        cost = float(
             self.programme.q_x * np.vdot(e, e) + self.programme.q_u * lin.u_flat @ lin.u_flat
         )
+        if self._posture:
+            cost += posture_cost(
+                lin.q[1:], self._posture_q, self._posture_r, self.programme.q_posture
+            )
+        return cost
 
     def _model_cost(self, lin: Linearisation, stage: MPCStage, u: FloatArray) -> float:
-        """Gauss-Newton model of J at plan ``u`` around the guess of ``lin``."""
+        """Gauss-Newton model of J at plan ``u`` around the guess of ``lin`` (the posture term,
+        quadratic in U, exactly)."""
         du = u - lin.u_flat
         e = (lin.s[1:] - stage.reference_features_px).reshape(-1)
         e = e + lin.ds_du[1:].reshape(e.shape[0], -1) @ du
-        return float(self.programme.q_x * e @ e + self.programme.q_u * u @ u)
+        cost = float(self.programme.q_x * e @ e + self.programme.q_u * u @ u)
+        if self._posture:
+            q = lin.q[1:] + self._posture_s @ du  # Eq. 23: affine in U
+            cost += posture_cost(q, self._posture_q, self._posture_r, self.programme.q_posture)
+        return cost
 
     def _rows(self, lin: Linearisation, stage: MPCStage) -> None:
         """The linearised rows of every family at the guess of ``lin``, into the buffers.
@@ -639,6 +668,17 @@ class SQPSolver:
         qp.H += self._hess_reg
         np.matmul(a.T, c, out=qp.g)
         qp.g *= w
+        if self._posture:
+            add_posture_to_qp(
+                qp.H,
+                qp.g,
+                lin.q[1:],
+                self._posture_s,
+                lin.u_flat,
+                self._posture_q,
+                self._posture_r,
+                self.programme.q_posture * self._scale,
+            )
         if n_rows:
             shift = qp.G @ lin.u_flat - self._row_values
             np.add(self._row_lower, shift, out=qp.lower)
