@@ -116,3 +116,29 @@ def test_seven_joints_without_the_posture_term_drift_to_a_stop() -> None:
     assert stops and "joint 1 position" in stops[0]["reason"] and stops[0]["t_s"] < 4.0
     assert _excursion_rad(log) > 1.5
     assert compute_metrics(log, scenario)["settled_force_error_N"] < -5.0
+
+
+def test_seven_joints_at_n20_continue_the_hard_stage_instead_of_the_elastic_qp() -> None:
+    """At N = 20 the 7-joint Panda's hard QPs at the end of the approach have no active row
+    (every multiplier 0) and converge slowly on the dual side: up to 7 runs of 50 iterations.
+    They run on while each run reduces the residuals, never the elastic QP (830 variables, 8 s
+    a step before: 1 s of closed loop took 59 s)."""
+    from vampc.controllers.mpc.sqp import SQPSolver
+    from vampc.sim.loop import build_controller
+
+    scenario = load_scenario(SCENARIO_7)
+    controller = build_controller(
+        scenario, params={"horizon_steps": 20, "control_horizon_steps": 19}
+    )
+    solver = controller.solver
+    assert isinstance(solver, SQPSolver)
+    runs: list[int] = []
+
+    def count(step: Any) -> None:
+        runs.append(solver.qp.hard_solver.n_solves - sum(runs))
+
+    controller.on_step = count
+    log = simulate(scenario, controller, duration_s=1.0)
+    assert log.status == "completed"
+    assert solver.qp.elastic_solver.n_solves == 0
+    assert max(runs) >= 3  # the capped run and at least two continuations

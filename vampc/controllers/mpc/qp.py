@@ -20,8 +20,8 @@ It is solved in two stages with two ProxSuite objects, both allocated once:
    soft row's multiplier satisfies ``|z_r| <= rho_r``, its solution with ``sigma = 0`` satisfies
    the KKT conditions of the L1 problem above, so it *is* the L1 solution (exact penalty);
    (``rho_r``: the penalty of row r; one for all rows, or one per row). If it runs out of its
-   iterations with every such multiplier within its penalty, it runs once more from its iterate
-   (no slack is needed, only iterations);
+   iterations with every such multiplier within its penalty, it runs again from its iterate,
+   up to ``_HARD_CONTINUATIONS`` times (no slack is needed, only iterations);
 2. otherwise the *elastic* QP with one slack per soft row (a two-sided row is split into its
    two one-sided rows sharing the slack), a tiny Hessian regularisation on the slacks.
 
@@ -125,6 +125,20 @@ _MU_IN_INITIAL = 1e-2
 # its force bound: "primal_infeasible" with a feasible x and a 1e-3 margin). Infeasibility is
 # only reported when certain; the hard stage's iteration cap still hands over quickly.
 _EPS_PRIMAL_INFEASIBLE = 1e-9
+# Runs of the hard stage from its own iterate, while it runs out of iterations with every soft
+# row's multiplier within its penalty, before the elastic QP (SoftQP.solve). One was enough on
+# the 6-joint Panda at N = 20; the 7-joint one (scenarios/panda_7dof_eye_in_hand.yaml) at
+# N = 20 needed up to 7 at the end of the approach (its hard QPs have every multiplier at 0),
+# and with 1 or 3 fell to the elastic QP (830 variables, 8 s a step): 1 s of closed loop in 59
+# s (1), 22 s (3), 1.3 s (10 and 30; max step 74 ms). Each run has the hard stage's own cap
+# (hard_max_iterations, 50); the other N = 20 cases never continue more than once.
+_HARD_CONTINUATIONS = 10
+# A further run only while the last one brought the larger of ProxSuite's primal and dual
+# residuals below this fraction of the run before: an infeasible hard stage (its primal
+# residual stalls) goes to the elastic QP after one run more, as before; the 7-joint Panda's
+# runs at N = 20 each cut the dual residual by 0.55-0.65 (3e-6 -> 1.7e-6 -> 1.0e-6, eps_abs
+# 1e-6) with every row's multiplier at 0.
+_CONTINUATION_PROGRESS = 0.9
 # ProxSuite's primal proximal weight (its outer loop is a proximal point method on x in its
 # Ruiz-equilibrated variables). Along a direction of curvature h of the equilibrated Hessian the
 # outer iteration contracts the error by rho / (rho + h) only, and where the features leave
@@ -231,6 +245,9 @@ class QPResult:
         deadline_hit: True if the solve was cut short by its deadline: not solved with
             iteration caps lowered by the time left, or not run at all (status ``"deadline"``,
             ``x`` the starting point) because not even one iteration fitted.
+        residual: The larger of ProxSuite's primal and dual residuals at ``x`` (``info.pri_res``,
+            ``info.dua_res``; the solve's convergence test compares them with ``eps_abs``); inf
+            when not run.
     """
 
     x: FloatArray
@@ -239,6 +256,7 @@ class QPResult:
     iterations: int
     solve_time_ms: float
     deadline_hit: bool = False
+    residual: float = math.inf
 
     @property
     def solved(self) -> bool:
@@ -493,6 +511,7 @@ class ProxQPSolver:
             solve_time_ms=1e3 * (end - start),
             deadline_hit=status != "solved"
             and (max_iter < self.max_iterations or max_iter_in < self.max_inner_iterations),
+            residual=max(float(info.pri_res), float(info.dua_res)),
         )
 
     def _estimate_not_run(self, prior: bool) -> None:
@@ -585,7 +604,8 @@ class SoftQP:
             detect an infeasible hard stage, and a feasible one converges in a few iterations
             when warm-started, so a low cap hands over to the elastic stage quickly. A hard
             stage out of its cap with every soft row's multiplier within its penalty (its L1
-            solution needs no slack) runs once more from its iterate before that.
+            solution needs no slack) runs again from its iterate before that, while each run
+            reduces its residuals (``_HARD_CONTINUATIONS``, ``_CONTINUATION_PROGRESS``).
         clock: The clock of the deadline, s (default :data:`DEADLINE_CLOCK`; shared with both
             ProxSuite solvers).
 
@@ -731,15 +751,20 @@ class SoftQP:
             elapsed += res.solve_time_ms
             if res.deadline_hit:
                 return self._deadline_result(res.x, None, False, iterations, elapsed)
-            if (
-                res.status == "max_iter_reached"
-                and self.n_slacks
-                and np.isfinite(res.x).all()
-                and self._multipliers_within_penalty(res.z, inv)
-            ):
+            residual = math.inf
+            for _ in range(_HARD_CONTINUATIONS):
+                if not (
+                    res.status == "max_iter_reached"
+                    and self.n_slacks
+                    and np.isfinite(res.x).all()
+                    and res.residual < _CONTINUATION_PROGRESS * residual
+                    and self._multipliers_within_penalty(res.z, inv)
+                ):
+                    break
+                residual = res.residual
                 # Out of iterations with every soft row's multiplier within its penalty: the
-                # L1 solution needs no slack, only more iterations of this QP: once more from
-                # its iterate (the Panda at N = 20: 1-24 more outer iterations, 1-5 ms), not the
+                # L1 solution needs no slack, only more iterations of this QP: again from its
+                # iterate (the Panda at N = 20: 1-24 more outer iterations, 1-5 ms), not the
                 # elastic QP (752 variables, 2 s each, and no slack in its solution).
                 res = self.hard_solver.solve(h, res.x, deadline_s=deadline_s)
                 iterations += res.iterations
