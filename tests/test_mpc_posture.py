@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_mpc_sqp import make_context, make_stage
+from test_mpc_sqp import make_context, make_stage, tight_sqp
 from ur5_case import ur5_eye_to_hand_features
 
 from vampc.controllers.base import ControllerContext
@@ -140,15 +140,7 @@ def test_sqp_matches_ipopt_with_the_posture_term(one_point_ctx: ControllerContex
         make_stage(one_point_ctx, Q0), posture_q_rad=Q0 + np.array([0.2, 0, 0, 0.2, 0.2, 0.2])
     )
     check_stage(stage, prog, one_point_ctx)
-    sqp = SQPSolver(
-        one_point_ctx,
-        prog,
-        mode="sqp",
-        deadline_ms=None,
-        step_tolerance_rad_s2=1e-7,
-        max_iterations=30,
-        qp_eps_abs=1e-9,
-    )
+    sqp = tight_sqp(one_point_ctx, prog)
     ipopt = IpoptSolver(one_point_ctx, prog)
     b = ipopt.solve(stage)
     assert b.converged

@@ -554,16 +554,14 @@ def test_ur5_six_joints(ur5: RobotModel) -> None:
     assert np.linalg.norm(sol.s_pred[-1] - stage.reference_features_px[-1]) < 0.5 * e0
 
 
-@pytest.mark.parametrize("programme", ["proposed", "classical"])
-def test_sqp_matches_the_ipopt_reference(two_link_ctx: ControllerContext, programme: str) -> None:
-    pytest.importorskip("casadi")
-    from vampc.controllers.mpc.ipopt import IpoptSolver
+def tight_sqp(ctx: ControllerContext, prog: MPCProgramme) -> SQPSolver:
+    """The SQP iterated to 1e-7 rad/s^2, for comparisons with the IPOPT reference.
 
-    prog = MPCProgramme(torque_limits=programme == "proposed", force_limit=programme == "proposed")
-    # Steps of 1e-7 rad/s^2 need QPs far tighter than the closed loop's default (1e-6 on unit
-    # rows leaves ~1e-4 N on the force rows, i.e. steps of ~3e-6 rad/s^2 of QP noise).
-    sqp = SQPSolver(
-        two_link_ctx,
+    Steps of 1e-7 rad/s^2 need QPs far tighter than the closed loop's default (1e-6 on unit rows
+    leaves ~1e-4 N on the force rows, i.e. steps of ~3e-6 rad/s^2 of QP noise).
+    """
+    return SQPSolver(
+        ctx,
         prog,
         mode="sqp",
         deadline_ms=None,
@@ -571,6 +569,15 @@ def test_sqp_matches_the_ipopt_reference(two_link_ctx: ControllerContext, progra
         max_iterations=30,
         qp_eps_abs=1e-9,
     )
+
+
+@pytest.mark.parametrize("programme", ["proposed", "classical"])
+def test_sqp_matches_the_ipopt_reference(two_link_ctx: ControllerContext, programme: str) -> None:
+    pytest.importorskip("casadi")
+    from vampc.controllers.mpc.ipopt import IpoptSolver
+
+    prog = MPCProgramme(torque_limits=programme == "proposed", force_limit=programme == "proposed")
+    sqp = tight_sqp(two_link_ctx, prog)
     ipopt = IpoptSolver(two_link_ctx, prog)
     robot = two_link_ctx.robot
     # In contact at P1 with 8 N measured, moving into the wall, a 10 N bound (+ delta_f).
