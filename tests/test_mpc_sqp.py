@@ -258,6 +258,31 @@ def test_a_hard_stage_out_of_iterations_continues_when_no_slack_is_needed() -> N
     assert qp.solve().elastic and qp.hard_solver.n_solves == 2
 
 
+def test_a_feasible_hard_stage_out_of_iterations_is_returned_not_made_elastic() -> None:
+    # A Hessian of condition number 1e13 (eigenvalues 1e-6 to 1e7, as the 7-joint Panda's at
+    # N = 20): ProxSuite meets the rows at once but its dual residual creeps, and the stage is
+    # still out of iterations after its continuations. Its iterate meets every row: it is the
+    # result (status max_iter_reached), not the elastic QP's start (which here runs 9e5
+    # iterations and stops unsolved as well, on a slightly relaxed row).
+    rng = np.random.default_rng(0)
+    n, r = 40, 10
+    basis, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    hessian = (basis * np.logspace(-6, 7, n)) @ basis.T
+    rows = rng.standard_normal((r, n))
+    qp = SoftQP(n, np.ones(r, dtype=bool), slack_penalty=1e6, eps_abs=1e-6)
+    qp.H[:] = 0.5 * (hessian + hessian.T)
+    qp.g[:] = rng.standard_normal(n) * 10.0
+    qp.G[:] = rows
+    qp.upper[:] = 1e3
+    qp.box_lower[:], qp.box_upper[:] = -1e9, 1e9
+    res = qp.solve()
+    assert res.status == "max_iter_reached" and not res.elastic
+    assert qp.hard_solver.n_solves >= 2 and qp.elastic_solver.n_solves == 0
+    assert qp.hard_solver.qp.results.info.dua_res > 1e-6  # not solved: short of optimality
+    assert np.max(rows @ res.u) <= 1e3 + 1e-6
+    np.testing.assert_array_equal(res.row_slack, 0.0)
+
+
 def test_soft_qp_penalises_each_row_with_its_own_rho() -> None:
     # min (u - 3)^2 + rho_a max(0, u) + rho_b max(0, u - 1) (rows u <= 0 and u <= 1, soft).
     def solve(penalty):

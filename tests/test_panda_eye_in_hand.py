@@ -122,7 +122,9 @@ def test_seven_joints_at_n20_continue_the_hard_stage_instead_of_the_elastic_qp()
     """At N = 20 the 7-joint Panda's hard QPs at the end of the approach have no active row
     (every multiplier 0) and converge slowly on the dual side: up to 7 runs of 50 iterations.
     They run on while each run reduces the residuals, never the elastic QP (830 variables, 8 s
-    a step before: 1 s of closed loop took 59 s)."""
+    a step before: 1 s of closed loop took 59 s). From 1.2 s on some are still out of
+    iterations after 10 runs, or stall, with every row met: they are returned as they are, not
+    handed to the elastic QP (6-15 s each, the first at 1.36 s)."""
     from vampc.controllers.mpc.sqp import SQPSolver
     from vampc.sim.loop import build_controller
 
@@ -138,7 +140,7 @@ def test_seven_joints_at_n20_continue_the_hard_stage_instead_of_the_elastic_qp()
         runs.append(solver.qp.hard_solver.n_solves - sum(runs))
 
     controller.on_step = count
-    log = simulate(scenario, controller, duration_s=1.0)
+    log = simulate(scenario, controller, duration_s=1.5)
     assert log.status == "completed"
     assert solver.qp.elastic_solver.n_solves == 0
     assert max(runs) >= 3  # the capped run and at least two continuations

@@ -248,6 +248,9 @@ class QPResult:
         residual: The larger of ProxSuite's primal and dual residuals at ``x`` (``info.pri_res``,
             ``info.dua_res``; the solve's convergence test compares them with ``eps_abs``); inf
             when not run.
+        primal_residual: ProxSuite's primal residual at ``x`` alone (``info.pri_res``: the
+            largest violation of the rows and the box, in the units of the rows handed in); inf
+            when not run.
     """
 
     x: FloatArray
@@ -257,6 +260,7 @@ class QPResult:
     solve_time_ms: float
     deadline_hit: bool = False
     residual: float = math.inf
+    primal_residual: float = math.inf
 
     @property
     def solved(self) -> bool:
@@ -512,6 +516,7 @@ class ProxQPSolver:
             deadline_hit=status != "solved"
             and (max_iter < self.max_iterations or max_iter_in < self.max_inner_iterations),
             residual=max(float(info.pri_res), float(info.dua_res)),
+            primal_residual=float(info.pri_res),
         )
 
     def _estimate_not_run(self, prior: bool) -> None:
@@ -629,6 +634,7 @@ class SoftQP:
         clock: Callable[[], float] = DEADLINE_CLOCK,
     ) -> None:
         self.n_u = int(n_u)
+        self._eps_abs = float(eps_abs)
         self.soft = np.asarray(soft, dtype=bool).copy()
         self.n_rows = r = int(self.soft.shape[0])
         self.soft_index = np.flatnonzero(self.soft)
@@ -752,6 +758,7 @@ class SoftQP:
             if res.deadline_hit:
                 return self._deadline_result(res.x, None, False, iterations, elapsed)
             residual = math.inf
+            continued = False
             for _ in range(_HARD_CONTINUATIONS):
                 if not (
                     res.status == "max_iter_reached"
@@ -762,6 +769,7 @@ class SoftQP:
                 ):
                     break
                 residual = res.residual
+                continued = True
                 # Out of iterations with every soft row's multiplier within its penalty: the
                 # L1 solution needs no slack, only more iterations of this QP: again from its
                 # iterate (the Panda at N = 20: 1-24 more outer iterations, 1-5 ms), not the
@@ -771,9 +779,20 @@ class SoftQP:
                 elapsed += res.solve_time_ms
                 if res.deadline_hit:
                     return self._deadline_result(res.x, None, False, iterations, elapsed)
-            # Multipliers of the original rows: z_r = z_scaled,r / ||G_r||.
+            # Multipliers of the original rows: z_r = z_scaled,r / ||G_r||. A continued hard stage
+            # still out of iterations whose iterate meets every row to eps_abs (ProxSuite's
+            # primal residual) is feasible and short of optimality only: the elastic QP, there
+            # to relax soft rows that cannot be met, has nothing to relax and the same Hessian
+            # (the 7-joint Panda at N = 20: primal residual 1e-12, dual residual creeping from
+            # 3e-5 to 1e-6 at 0.7 per 50 iterations on a Hessian of condition number 5e13; its
+            # elastic QP ran 1000-1300 iterations, 6-15 s, to stop unsolved as well).
+            feasible = (
+                continued
+                and res.status == "max_iter_reached"
+                and res.primal_residual <= self._eps_abs
+            )
             if (
-                res.solved
+                (res.solved or feasible)
                 and np.isfinite(res.x).all()
                 and self._multipliers_within_penalty(res.z, inv)
             ):
