@@ -54,9 +54,10 @@ controller:
   params:
     proposed:
       force_tolerance_N: 0.5               # delta_f of Eq. 28
-      # q_u: the default 0.001. With 6 joints the features pin the arm and the QP is well
-      # conditioned; q_u = 0.1 (the 7-joint remedy of issue 10) fails here at t = 1.18 s
-      # (elastic QP infeasible). Checked also from a start at (0.52, -0.06, 0.28) m and at 15 N.
+      # q_u: the default 0.001 (the paper's). A heavier acceleration weight is the Hessian floor
+      # of long horizons: at N = 20 q_u = 1 makes the MPC step 10x shorter for 0.09 N more
+      # overshoot; at this N = 6, 0.1 and 1 give 0.524 N and 0.204 N of overshoot against
+      # 0.113 N (docs/performance.md, "Issue 10, fifth session").
       # The table is known to about 1 mm: a 2 mm landing band (the default 5 mm costs the
       # eye-in-hand approach 1.5 s of creeping along the optical axis, 1 mm ~ 1 px here). On
       # this MuJoCo table (mu = 0.3) the defaults press 0.77 N past F_d + delta_f at the first

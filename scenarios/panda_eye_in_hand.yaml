@@ -57,8 +57,10 @@ controller:
     proposed:
       force_tolerance_N: 0.5               # delta_f of Eq. 28
       # q_u: the default 0.001. With 6 joints the features pin the arm and the QP is well
-      # conditioned; q_u = 0.1 (the 7-joint remedy of issue 10) fails here at t = 1.18 s
-      # (elastic QP infeasible). Checked also from a start at (0.52, -0.06, 0.28) m and at 15 N.
+      # conditioned; q_u = 0.1 (the 7-joint remedy of issue 10) failed here at t = 1.18 s
+      # (elastic QP infeasible) before the hard stage's continuations; it completes now
+      # (overshoot 0.200 N, settled +0.090 N against 0.192 N and +0.094 N; docs/performance.md).
+      # Checked also from a start at (0.52, -0.06, 0.28) m and at 15 N.
       # The table is known to about 1 mm: a 2 mm landing band (the default 5 mm costs the
       # eye-in-hand approach 1.5 s of creeping along the optical axis, 1 mm ~ 1 px here). On
       # this MuJoCo table (mu = 0.3) the defaults press 0.77 N past F_d + delta_f at the first
