@@ -21,7 +21,9 @@ It is solved in two stages with two ProxSuite objects, both allocated once:
    the KKT conditions of the L1 problem above, so it *is* the L1 solution (exact penalty);
    (``rho_r``: the penalty of row r; one for all rows, or one per row). If it runs out of its
    iterations with every such multiplier within its penalty, it runs again from its iterate,
-   up to ``_HARD_CONTINUATIONS`` times (no slack is needed, only iterations);
+   up to ``_HARD_CONTINUATIONS`` times (no slack is needed, only iterations); still out of
+   iterations after that with an iterate that meets every row to ``eps_abs``, that iterate is
+   the result (feasible, short of optimality only: the elastic QP would have nothing to relax);
 2. otherwise the *elastic* QP with one slack per soft row (a two-sided row is split into its
    two one-sided rows sharing the slack), a tiny Hessian regularisation on the slacks.
 
@@ -610,7 +612,9 @@ class SoftQP:
             when warm-started, so a low cap hands over to the elastic stage quickly. A hard
             stage out of its cap with every soft row's multiplier within its penalty (its L1
             solution needs no slack) runs again from its iterate before that, while each run
-            reduces its residuals (``_HARD_CONTINUATIONS``, ``_CONTINUATION_PROGRESS``).
+            reduces its residuals (``_HARD_CONTINUATIONS``, ``_CONTINUATION_PROGRESS``), and
+            if it still ends out of iterations with every row met to ``eps_abs`` (ProxSuite's
+            primal residual) its iterate is the result (status ``"max_iter_reached"``).
         clock: The clock of the deadline, s (default :data:`DEADLINE_CLOCK`; shared with both
             ProxSuite solvers).
 
