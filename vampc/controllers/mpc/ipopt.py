@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vampc.controllers.mpc.constraints import torque_row_bounds_Nm
-from vampc.controllers.mpc.posture import posture_weight_sqrt
+from vampc.controllers.mpc.posture import stage_posture
 from vampc.controllers.mpc.prediction import find_contact_plane
 from vampc.controllers.mpc.problem import (
     CONSTRAINT_FAMILIES,
@@ -600,11 +600,8 @@ class IpoptSolver:
             ]
         )  # s_ref.ravel() of (N_p, m) row-major == vec of the (m, N_p) symbol
         if self.programme.q_posture > 0.0:
-            weight_sqrt = posture_weight_sqrt(self.context.features.jacobian(q0))
-            posture = q0 if stage.posture_q_rad is None else stage.posture_q_rad
-            p = np.concatenate(
-                [p, weight_sqrt.ravel(order="F"), np.asarray(posture, dtype=np.float64)]
-            )
+            weight_sqrt, posture = stage_posture(self.context.features, stage)
+            p = np.concatenate([p, weight_sqrt.ravel(order="F"), posture])
         ubg = self._ubg.copy()
         if self._force_g_rows.size:
             bounds = np.concatenate([force_upper, force_upper_sub])

@@ -16,22 +16,29 @@ space, about ``(lambda / sigma)^2`` along what the features see, no rank decisio
 affine in U (Eq. 23), so the term is an exact quadratic in U: its Gauss-Newton model is the
 term itself.
 
-:func:`posture_weight_sqrt` computes R, :func:`posture_cost` evaluates J_q, and
-:func:`add_posture_to_qp` adds its Hessian and gradient to a QP in U; the SQP
-(:mod:`~vampc.controllers.mpc.sqp`) and the IPOPT reference (:mod:`~vampc.controllers.mpc.ipopt`)
-both use :func:`posture_weight_sqrt`.
+:func:`posture_weight_sqrt` computes R, :func:`stage_posture` R and q_p of a stage (the SQP,
+:mod:`~vampc.controllers.mpc.sqp`, and the IPOPT reference, :mod:`~vampc.controllers.mpc.ipopt`,
+both take them from it), :func:`posture_cost` evaluates J_q, and :func:`add_posture_to_qp` adds
+its Hessian and gradient to a QP in U.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from vampc.controllers.mpc.problem import MPCStage
+    from vampc.model.features import PointFeatures
 
 __all__ = [
     "NULL_SPACE_DAMPING",
     "add_posture_to_qp",
     "posture_cost",
     "posture_weight_sqrt",
+    "stage_posture",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -64,6 +71,21 @@ def posture_weight_sqrt(
         return np.eye(n)
     weights = lam * lam / (sigma * sigma + lam * lam)
     return np.sqrt(weights)[:, None] * vt
+
+
+def stage_posture(features: PointFeatures, stage: MPCStage) -> tuple[FloatArray, FloatArray]:
+    """R and q_p of the posture term for ``stage``.
+
+    Args:
+        features: The controller's feature model (its Jacobian at the stage's ``q0``).
+        stage: The stage: ``q0`` and ``posture_q_rad`` (None: ``q0``).
+
+    Returns:
+        R (:func:`posture_weight_sqrt` of ``J_s(q0)``), shape (n, n), and q_p, rad, shape (n,).
+    """
+    q0 = stage.q0
+    q_p = q0 if stage.posture_q_rad is None else stage.posture_q_rad
+    return posture_weight_sqrt(features.jacobian(q0)), np.asarray(q_p, dtype=np.float64)
 
 
 def posture_cost(

@@ -144,7 +144,8 @@ class MPCProgrammeParams:
             onto the joint motion the features do not see at the measured joints
             (:mod:`~vampc.controllers.mpc.posture`, docs/mpc.md "Posture") and q_p the stage's
             ``posture_q_rad``. Not in the paper: it holds the self-motion of a joint chain the
-            features do not pin (a 7-joint arm with a camera pose); 100 on the 7-joint Panda.
+            features do not pin (a 7-joint arm with a camera pose); 1000 on the 7-joint Panda
+            (scenarios/panda_7dof_eye_in_hand.yaml).
     """
 
     horizon_steps: PositiveInt = 6

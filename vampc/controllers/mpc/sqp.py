@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vampc.controllers.mpc.constraints import MPCConstraint, build_constraints, row_violation
-from vampc.controllers.mpc.posture import add_posture_to_qp, posture_cost, posture_weight_sqrt
+from vampc.controllers.mpc.posture import add_posture_to_qp, posture_cost, stage_posture
 from vampc.controllers.mpc.prediction import Linearisation, Predictor, predict_states
 from vampc.controllers.mpc.problem import (
     AUTO_CASADI_MAX_JOINTS,
@@ -572,12 +572,8 @@ class SQPSolver:
 
     def _set_posture(self, stage: MPCStage) -> None:
         """R and q_p of the posture term for ``stage`` (nothing without the term)."""
-        if not self._posture:
-            return
-        q0 = stage.q0
-        self._posture_r = posture_weight_sqrt(self.context.features.jacobian(q0))
-        q_p = q0 if stage.posture_q_rad is None else stage.posture_q_rad
-        self._posture_q = np.asarray(q_p, dtype=np.float64)
+        if self._posture:
+            self._posture_r, self._posture_q = stage_posture(self.context.features, stage)
 
     def _cost(self, lin: Linearisation, stage: MPCStage) -> float:
         """J of Eq. 21 (without slacks) at the guess of ``lin``, with the posture term."""
