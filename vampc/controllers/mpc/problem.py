@@ -660,6 +660,12 @@ class SQPSettings:
             ``"pinocchio"``). ``"casadi"`` is faster on a two-joint arm (RTI step median 0.24 ->
             0.15 ms on two_link_paper) and slower from six joints (UR5 0.41 -> 0.80 ms, Panda
             0.56 -> 1.52 ms; docs/performance.md, "Lean RTI path").
+        qp_variables: The variables ProxSuite solves each QP in: ``"acceleration"`` (the
+            default; U itself) or ``"velocity"`` (the velocity changes ``v_k = dq_k - dq0``,
+            ``U = T y`` with T constant and block bidiagonal,
+            :class:`~vampc.controllers.mpc.variables.VelocityVariables`). The programme and its
+            solution are the same (to the QP's tolerance); the QP in y is better conditioned
+            at long horizons (docs/performance.md, "QP variables").
     """
 
     mode: Literal["sqp", "rti"] = "rti"
@@ -673,6 +679,7 @@ class SQPSettings:
     deadline_ms: PositiveNum | None = None
     deadline_clock: Literal["thread_cpu", "wall"] = "thread_cpu"
     linearisation: Literal["auto", "pinocchio", "casadi"] = "auto"
+    qp_variables: Literal["acceleration", "velocity"] = "acceleration"
 
 
 def check_stage(

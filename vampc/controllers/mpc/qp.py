@@ -55,6 +55,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from vampc.controllers.mpc.variables import VelocityVariables
 from vampc.errors import SolverError
 
 
@@ -636,8 +637,12 @@ class SoftQP:
         max_iterations: int = 1000,
         hard_max_iterations: int = 50,
         clock: Callable[[], float] = DEADLINE_CLOCK,
+        variables: VelocityVariables | None = None,
     ) -> None:
         self.n_u = int(n_u)
+        if variables is not None and variables.n_u != self.n_u:
+            raise SolverError(f"variables has {variables.n_u} variables, the QP {self.n_u}")
+        self.variables = variables
         self._eps_abs = float(eps_abs)
         self.soft = np.asarray(soft, dtype=bool).copy()
         self.n_rows = r = int(self.soft.shape[0])
@@ -664,17 +669,32 @@ class SoftQP:
         self._box = np.array([np.full(n_u, -np.inf), np.full(n_u, np.inf)])
         self.box_lower, self.box_upper = self._box
 
-        # The hard stage hands ProxSuite the caller's H and g as they are (the same arrays).
-        hard_bounds, hard_box = np.zeros((2, r)), np.zeros((2, n_u))
+        # The rows ProxSuite sees (r_s of them): G and its bounds; in y (variables given) G T
+        # and the acceleration box's rows T after them (hard), and no box on y.
+        r_s = r if variables is None else r + n_u
+        self._solver_hard_index = np.concatenate([self.hard_index, np.arange(r, r_s)])
+        hard_bounds, hard_box = np.zeros((2, r_s)), np.zeros((2, n_u))
         self._hard_bounds, self._hard_box = hard_bounds, hard_box
+        if variables is None:
+            # The hard stage hands ProxSuite the caller's H and g as they are (the same arrays).
+            hess, grad = self.H, self.g
+            self._solver_rows, self._solver_bounds = self.G, self._bounds
+        else:
+            hess, grad = np.zeros((n_u, n_u)), np.zeros(n_u)
+            self._hess_work = np.zeros((n_u, n_u))
+            self._solver_rows = np.zeros((r_s, n_u))
+            self._solver_rows[r:] = variables.matrix
+            self._solver_bounds = np.zeros((2, r_s))
+            hard_box[0], hard_box[1] = -INFINITY, INFINITY
         self.hard = QPProblem(
-            self.H, self.g, np.zeros((r, n_u)), hard_bounds[0], hard_bounds[1], *hard_box
+            hess, grad, np.zeros((r_s, n_u)), hard_bounds[0], hard_bounds[1], *hard_box
         )
         self._hard_rows = _rows(self.hard_index)
+        self._solver_hard_rows = _rows(self._solver_hard_index)
         self._soft_rows = _rows(self.soft_index)
         self._soft_multipliers = np.zeros(self.soft_index.shape[0])
         # Elastic rows: hard rows, then each soft row twice (lower side, upper side).
-        n_h = r - n_s
+        n_h = r_s - n_s
         self.elastic = QPProblem.zeros(n_u + n_s, n_h + 2 * n_s)
         e = self.elastic
         e.g[n_u:] = self.slack_penalty
@@ -688,12 +708,13 @@ class SoftQP:
         self._rows_lo, self._rows_up = rows_lo, rows_up
         self._slack_cols = n_u + np.arange(n_s)
         self._elastic_x0 = np.zeros(n_u + n_s)
-        self._inv_norm = np.ones(r)
+        self._initial_y = np.zeros(n_u)
+        self._inv_norm = np.ones(r_s)
         self._min_row_norm = _MIN_ROW_NORM
         self.clock = clock
         self.hard_solver = ProxQPSolver(
             n_u,
-            r,
+            r_s,
             eps_abs=eps_abs,
             max_iterations=hard_max_iterations if n_s else max_iterations,
             clock=clock,
@@ -703,7 +724,7 @@ class SoftQP:
         )
         # Prior of the elastic stage's time per iteration before its first solve: the hard
         # stage's, times the ratio of the squared KKT sizes (dense factorisation updates).
-        hard_kkt, elastic_kkt = 2 * n_u + r, 2 * (n_u + n_s) + n_h + 2 * n_s
+        hard_kkt, elastic_kkt = 2 * n_u + r_s, 2 * (n_u + n_s) + n_h + 2 * n_s
         self._elastic_time_ratio = (elastic_kkt / hard_kkt) ** 2 if hard_kkt else 1.0
 
     def reset(self) -> None:
@@ -742,21 +763,36 @@ class SoftQP:
         # Unit-norm rows for ProxSuite (module docstring), written straight into the hard
         # problem (the elastic stage reads them there); infinite bounds stay infinite.
         h = self.hard
+        variables = self.variables
+        rows = self._solver_rows
+        initial = initial_u
+        if variables is None:
+            _finite(self._box, out=self._hard_box)  # h.l_box, h.u_box
+            # h.H and h.g are self.H and self.g (no copy).
+        else:
+            # The QP in y (module docstring of vampc.controllers.mpc.variables): H_y = T^T H T,
+            # g_y = T^T g, the rows G T, then the box's rows T (constant), no box on y.
+            variables.hessian(self.H, h.H, self._hess_work)
+            variables.right_multiply(self.g, out=h.g)
+            r = self.n_rows
+            variables.right_multiply(self.G, out=rows[:r])
+            self._solver_bounds[:, :r] = self._bounds
+            self._solver_bounds[:, r:] = self._box
+            if initial_u is not None:
+                initial = variables.velocities(initial_u, out=self._initial_y)
         inv = self._inv_norm
-        np.einsum("ij,ij->i", self.G, self.G, out=inv)
+        np.einsum("ij,ij->i", rows, rows, out=inv)
         np.sqrt(inv, out=inv)
         inv[inv < self._min_row_norm] = 1.0
         np.divide(1.0, inv, out=inv)
-        np.multiply(self.G, inv[:, None], out=h.C)
-        scaled_bounds = np.multiply(self._bounds, inv, out=self._hard_bounds)  # h.l, h.u
+        np.multiply(rows, inv[:, None], out=h.C)
+        scaled_bounds = np.multiply(self._solver_bounds, inv, out=self._hard_bounds)  # h.l, h.u
         _finite(scaled_bounds, out=scaled_bounds)
-        _finite(self._box, out=self._hard_box)  # h.l_box, h.u_box
-        # h.H and h.g are self.H and self.g (no copy).
         n_u = self.n_u
         iterations = 0
         elapsed = 0.0
         if not force_elastic:
-            res = self.hard_solver.solve(h, initial_u, deadline_s=deadline_s)
+            res = self.hard_solver.solve(h, initial, deadline_s=deadline_s)
             iterations += res.iterations
             elapsed += res.solve_time_ms
             if res.deadline_hit:
@@ -801,22 +837,23 @@ class SoftQP:
                 and self._multipliers_within_penalty(res.z, inv)
             ):
                 return SoftQPResult(
-                    u=res.x, row_slack=np.zeros(self.n_rows), elastic=False, status=res.status,
-                    iterations=iterations, solve_time_ms=elapsed,
+                    u=self._u(res.x), row_slack=np.zeros(self.n_rows), elastic=False,
+                    status=res.status, iterations=iterations, solve_time_ms=elapsed,
                 )  # fmt: skip
             if self.n_slacks == 0:
-                self._raise_if_failed(res.status, res.x, "hard", self._hard_violation(res.x))
+                u = self._u(res.x)
+                self._raise_if_failed(res.status, u, "hard", self._hard_violation(u))
                 return SoftQPResult(
-                    u=res.x, row_slack=np.zeros(self.n_rows), elastic=False, status=res.status,
+                    u=u, row_slack=np.zeros(self.n_rows), elastic=False, status=res.status,
                     iterations=iterations, solve_time_ms=elapsed,
                 )  # fmt: skip
             if deadline_s is not None and self.clock() >= deadline_s:
                 return self._deadline_result(res.x, None, False, iterations, elapsed)
         e = self.elastic
-        n_h = self.hard_index.shape[0]
-        hard_rows, soft_rows = self._hard_rows, self._soft_rows
-        e.H[:n_u, :n_u] = self.H
-        e.g[:n_u] = self.g
+        n_h = self._solver_hard_index.shape[0]
+        hard_rows, soft_rows = self._solver_hard_rows, self._soft_rows
+        e.H[:n_u, :n_u] = h.H
+        e.g[:n_u] = h.g
         e.C[:n_h, :n_u] = h.C[hard_rows]
         e.l[:n_h] = h.l[hard_rows]
         e.u[:n_h] = h.u[hard_rows]
@@ -833,9 +870,9 @@ class SoftQP:
         e.l_box[:n_u] = h.l_box
         e.u_box[:n_u] = h.u_box
         x0 = None
-        if initial_u is not None:
+        if initial is not None:
             x0 = self._elastic_x0
-            x0[:n_u] = initial_u
+            x0[:n_u] = initial
         elastic_solver = self.elastic_solver
         if elastic_solver.iteration_time_ms is None:
             hard_time = self.hard_solver.iteration_time_ms
@@ -846,11 +883,12 @@ class SoftQP:
         elapsed += res.solve_time_ms
         if res.deadline_hit:
             return self._deadline_result(res.x[:n_u], res.x[n_u:], True, iterations, elapsed)
-        self._raise_if_failed(res.status, res.x, "elastic", self._hard_violation(res.x[:n_u]))
+        u = self._u(res.x[:n_u])
+        self._raise_if_failed(res.status, res.x, "elastic", self._hard_violation(u))
         row_slack = np.zeros(self.n_rows)
         row_slack[self.soft_index] = np.maximum(res.x[n_u:], 0.0)
         return SoftQPResult(
-            u=res.x[:n_u], row_slack=row_slack, elastic=True, status=res.status,
+            u=u, row_slack=row_slack, elastic=True, status=res.status,
             iterations=iterations, solve_time_ms=elapsed,
         )  # fmt: skip
 
@@ -862,14 +900,22 @@ class SoftQP:
         iterations: int,
         elapsed_ms: float,
     ) -> SoftQPResult:
-        """A solve cut short by the deadline: the last iterate ``u`` (and its slacks)."""
+        """A solve cut short by the deadline: the last iterate (and its slacks).
+
+        Args:
+            u: The iterate in the solver's variables (y with :attr:`variables`, else U).
+        """
         row_slack = np.zeros(self.n_rows)
         if slacks is not None:
             row_slack[self.soft_index] = np.maximum(slacks, 0.0)
         return SoftQPResult(
-            u=u, row_slack=row_slack, elastic=elastic, status="deadline",
+            u=self._u(u), row_slack=row_slack, elastic=elastic, status="deadline",
             iterations=iterations, solve_time_ms=elapsed_ms, deadline_hit=True,
         )  # fmt: skip
+
+    def _u(self, x: FloatArray) -> FloatArray:
+        """U from the solver's variables ``x`` (y with :attr:`variables`, else U itself)."""
+        return x if self.variables is None else self.variables.accelerations(x)
 
     def _multipliers_within_penalty(self, z: FloatArray, inv_norm: FloatArray) -> bool:
         """Whether every soft row's multiplier ``|z_r / ||G_r|| |`` is at most its penalty rho_r.

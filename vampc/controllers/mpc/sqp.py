@@ -58,6 +58,7 @@ from vampc.controllers.mpc.problem import (
     SQPSettings,
 )
 from vampc.controllers.mpc.qp import DEADLINE_CLOCK, HARD_FEASIBILITY_TOL, SoftQP, SoftQPResult
+from vampc.controllers.mpc.variables import VelocityVariables
 from vampc.errors import ControllerError
 
 if TYPE_CHECKING:
@@ -225,6 +226,11 @@ class SQPSolver:
         )
         # Objective scaled by 1 / (2 q_x) (or 1 / (2 q_u)) for conditioning; rho scaled alike.
         self._scale = 1.0 / (2.0 * (programme.q_x if programme.q_x > 0.0 else programme.q_u))
+        variables = (
+            VelocityVariables(self.n, programme.control_horizon_steps, programme.prediction_dt_s)
+            if self.settings.qp_variables == "velocity"
+            else None
+        )
         self.qp = SoftQP(
             self.n_u,
             soft,
@@ -232,6 +238,7 @@ class SQPSolver:
             eps_abs=self.settings.qp_eps_abs,
             max_iterations=self.settings.qp_max_iterations,
             clock=clock,
+            variables=variables,
         )
         self.clock = clock
         #: Measured time from the end of the RTI step's QP to the step's return (the solution),
