@@ -9,9 +9,13 @@ from paper_case import Q_START, paper_context, paper_features
 from test_mpc_sqp import PROGRAMME, make_stage
 
 from vampc.controllers.mpc.prediction import PredictionMatrices
-from vampc.controllers.mpc.problem import MPCProgramme, SQPSettings
+from vampc.controllers.mpc.problem import (
+    AUTO_VELOCITY_MIN_HORIZON_STEPS,
+    MPCProgramme,
+    SQPSettings,
+)
 from vampc.controllers.mpc.qp import SoftQP
-from vampc.controllers.mpc.sqp import SQPSolver
+from vampc.controllers.mpc.sqp import SQPSolver, resolve_qp_variables
 from vampc.controllers.mpc.variables import VelocityVariables
 from vampc.errors import ConfigError, SolverError
 from vampc.model.robot import RobotModel
@@ -106,6 +110,16 @@ def test_soft_qp_refuses_variables_of_another_size() -> None:
 def test_qp_variables_setting_is_checked() -> None:
     with pytest.raises(ConfigError, match="qp_variables"):
         SQPSettings(qp_variables="jerk")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("horizon", [6, AUTO_VELOCITY_MIN_HORIZON_STEPS - 1, 10, 20])
+def test_auto_solves_in_velocities_from_the_long_horizons_on(horizon: int) -> None:
+    prog = MPCProgramme(horizon_steps=horizon, control_horizon_steps=horizon - 1)
+    long = horizon >= AUTO_VELOCITY_MIN_HORIZON_STEPS
+    assert resolve_qp_variables("auto", prog) == ("velocity" if long else "acceleration")
+    assert SQPSettings().qp_variables == "auto"
+    for setting in ("acceleration", "velocity"):
+        assert resolve_qp_variables(setting, prog) == setting
 
 
 @pytest.mark.parametrize("horizon", [6, 20])

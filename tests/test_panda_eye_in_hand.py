@@ -124,13 +124,16 @@ def test_seven_joints_at_n20_continue_the_hard_stage_instead_of_the_elastic_qp()
     They run on while each run reduces the residuals, never the elastic QP (830 variables, 8 s
     a step before: 1 s of closed loop took 59 s). From 1.2 s on some are still out of
     iterations after 10 runs, or stall, with every row met: they are returned as they are, not
-    handed to the elastic QP (6-15 s each, the first at 1.36 s)."""
+    handed to the elastic QP (6-15 s each, the first at 1.36 s). These are the QPs in U
+    (``qp_variables: acceleration``; at N = 20 the default solves in the velocity changes, whose
+    QPs need no continuation: the next test)."""
     from vampc.controllers.mpc.sqp import SQPSolver
     from vampc.sim.loop import build_controller
 
     scenario = load_scenario(SCENARIO_7)
+    sqp = {**scenario.controller_params("proposed").get("sqp", {}), "qp_variables": "acceleration"}
     controller = build_controller(
-        scenario, params={"horizon_steps": 20, "control_horizon_steps": 19}
+        scenario, params={"horizon_steps": 20, "control_horizon_steps": 19, "sqp": sqp}
     )
     solver = controller.solver
     assert isinstance(solver, SQPSolver)
@@ -144,3 +147,28 @@ def test_seven_joints_at_n20_continue_the_hard_stage_instead_of_the_elastic_qp()
     assert log.status == "completed"
     assert solver.qp.elastic_solver.n_solves == 0
     assert max(runs) >= 3  # the capped run and at least two continuations
+
+
+def test_seven_joints_at_n20_solve_in_the_velocity_changes_without_continuations() -> None:
+    """The default at N = 20 (``qp_variables: auto``) solves the QPs in the velocity changes
+    (docs/mpc.md, "QP variables"): the same 1.5 s needs neither the elastic QP nor a hard stage
+    run again (each of the QPs in U above ran up to 10 times)."""
+    from vampc.controllers.mpc.sqp import SQPSolver
+    from vampc.sim.loop import build_controller
+
+    scenario = load_scenario(SCENARIO_7)
+    controller = build_controller(
+        scenario, params={"horizon_steps": 20, "control_horizon_steps": 19}
+    )
+    solver = controller.solver
+    assert isinstance(solver, SQPSolver) and solver.qp.variables is not None
+    runs: list[int] = []
+
+    def count(step: Any) -> None:
+        runs.append(solver.qp.hard_solver.n_solves - sum(runs))
+
+    controller.on_step = count
+    log = simulate(scenario, controller, duration_s=1.5)
+    assert log.status == "completed"
+    assert solver.qp.elastic_solver.n_solves == 0
+    assert max(runs) <= 2

@@ -49,6 +49,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "AUTO_CASADI_MAX_JOINTS",
+    "AUTO_VELOCITY_MIN_HORIZON_STEPS",
     "CONSTRAINT_FAMILIES",
     "QP_MEMORY_BUDGET_BYTES",
     "DenseQPSize",
@@ -611,6 +612,15 @@ def shift_plan(u: FloatArray, elapsed_s: float, dt_s: float) -> FloatArray:
 AUTO_CASADI_MAX_JOINTS = 3
 
 
+#: ``SQPSettings.qp_variables: auto`` solves the QP in the velocity changes from this many
+#: prediction steps N_p on. Measured (docs/performance.md, "QP variables"; MPC step median in the
+#: closed loop, U -> y): at N = 6 y costs 15-18 % on the two-link arm and the UR5 (its
+#: transformation and the box's rows, where ProxSuite needs one or two iterations either way);
+#: at N = 10 the two-link arm, the UR5 and the 6-joint Panda are within 11 % either way and the
+#: 7-joint Panda 3.3 -> 2.0 ms; at N = 20 and 40 y is as fast or up to 12x faster.
+AUTO_VELOCITY_MIN_HORIZON_STEPS = 10
+
+
 @params_dataclass
 class SQPSettings:
     """Settings of :class:`~vampc.controllers.mpc.sqp.SQPSolver` (the ``sqp`` block of the MPC).
@@ -660,12 +670,16 @@ class SQPSettings:
             ``"pinocchio"``). ``"casadi"`` is faster on a two-joint arm (RTI step median 0.24 ->
             0.15 ms on two_link_paper) and slower from six joints (UR5 0.41 -> 0.80 ms, Panda
             0.56 -> 1.52 ms; docs/performance.md, "Lean RTI path").
-        qp_variables: The variables ProxSuite solves each QP in: ``"acceleration"`` (the
-            default; U itself) or ``"velocity"`` (the velocity changes ``v_k = dq_k - dq0``,
-            ``U = T y`` with T constant and block bidiagonal,
-            :class:`~vampc.controllers.mpc.variables.VelocityVariables`). The programme and its
-            solution are the same (to the QP's tolerance); the QP in y is better conditioned
-            at long horizons (docs/performance.md, "QP variables").
+        qp_variables: The variables ProxSuite solves each QP in: ``"acceleration"`` (U
+            itself), ``"velocity"`` (the velocity changes ``v_k = dq_k - dq0``, ``U = T y``
+            with T constant and block bidiagonal,
+            :class:`~vampc.controllers.mpc.variables.VelocityVariables`) or ``"auto"`` (the
+            default: ``"velocity"`` from :data:`AUTO_VELOCITY_MIN_HORIZON_STEPS` prediction
+            steps, else ``"acceleration"``). The programme and its solution are the same (to
+            the QP's tolerance); the QP in y is better conditioned at long horizons: MPC step
+            median at N = 20 on the 7-joint Panda 56 -> 7 ms, on the 6-joint one 7.9 -> 3.5
+            ms, the two-link arm and the UR5 within 10 % (docs/performance.md, "QP
+            variables").
     """
 
     mode: Literal["sqp", "rti"] = "rti"
@@ -679,7 +693,7 @@ class SQPSettings:
     deadline_ms: PositiveNum | None = None
     deadline_clock: Literal["thread_cpu", "wall"] = "thread_cpu"
     linearisation: Literal["auto", "pinocchio", "casadi"] = "auto"
-    qp_variables: Literal["acceleration", "velocity"] = "acceleration"
+    qp_variables: Literal["auto", "acceleration", "velocity"] = "auto"
 
 
 def check_stage(
