@@ -139,6 +139,11 @@ def test_horizon_steps_override_changes_the_programme() -> None:
     )  # fmt: skip
     assert (own["horizon_steps"], own["control_horizon_steps"]) == (3, 1)
     assert own["targets"] == {}  # no target at N = 3
+    # qp_variables: auto solves the long horizon in the velocity changes, the box as rows.
+    size, own_size = result["qp_size"], own["qp_size"]
+    assert (size["qp_variables"], own_size["qp_variables"]) == ("velocity", "acceleration")
+    assert size["proxsuite_rows"] == size["rows"] + size["variables"]
+    assert own_size["proxsuite_rows"] == own_size["rows"]
     # The larger programme costs more linearisation per step than the small one.
     assert (
         result["breakdown"]["linearise"]["median_ms"] > own["breakdown"]["linearise"]["median_ms"]

@@ -599,18 +599,20 @@ def test_the_mpc_stops_at_p1_when_joint_1_saturates_while_braking(
     assert passed_before_m > 15e-3
 
 
+@pytest.mark.parametrize("variables", ["acceleration", "velocity"])
 @pytest.mark.parametrize("name", ["proposed", "classical"])
 @pytest.mark.parametrize("fixture", ["paper_scenario", "ur5_scenario"])
 def test_the_qp_size_estimate_is_the_size_of_the_qps(
-    request: pytest.FixtureRequest, fixture: str, name: str
+    request: pytest.FixtureRequest, fixture: str, name: str, variables: str
 ) -> None:
-    """dense_qp_size (the memory budget's count, issue 9) is what SoftQP allocates."""
+    """dense_qp_size (the memory budget's count, issue 9) is what SoftQP hands ProxSuite."""
     from vampc.controllers.mpc.constraints import depths_vary
     from vampc.controllers.mpc.problem import dense_qp_size
     from vampc.sim.loop import build_controller
 
     scenario = request.getfixturevalue(fixture)
-    controller = build_controller(scenario, name)
+    sqp = {**scenario.controller_params(name).get("sqp", {}), "qp_variables": variables}
+    controller = build_controller(scenario, name, {"sqp": sqp})
     params = controller.params
     size = dense_qp_size(
         params,
@@ -619,12 +621,15 @@ def test_the_qp_size_estimate_is_the_size_of_the_qps(
         torque_and_force=controller.torque_and_force,
         first_interval_times=len(params.mpc_times_in_first_interval_s()),
         depth_rows=depths_vary(scenario.point_features),
+        velocity_variables=variables == "velocity",
     )
     qp = controller.solver.qp
-    assert size.hard_variables == qp.n_u
-    assert size.hard_rows == qp.n_rows
-    assert size.variables == qp.n_u + qp.n_slacks
-    assert size.rows == qp.n_rows + qp.n_slacks
+    assert (qp.variables is not None) == (variables == "velocity")
+    box_rows = qp.n_u if variables == "velocity" else 0
+    assert size.hard_variables == qp.n_u == qp.hard.n_variables
+    assert size.hard_rows == qp.n_rows + box_rows == qp.hard.n_in
+    assert size.variables == qp.n_u + qp.n_slacks == qp.elastic.n_variables
+    assert size.rows == qp.n_rows + box_rows + qp.n_slacks == qp.elastic.n_in
 
 
 def test_a_qp_over_the_memory_budget_names_the_parameter(paper_scenario) -> None:

@@ -425,6 +425,9 @@ def run_bench(
             "variables": breakdown_solver.n_u,
             "rows": breakdown_solver.n_rows,
             "soft_rows": breakdown_solver.qp.n_slacks,
+            # What ProxSuite solves: in U, or in the velocity changes with the box as rows.
+            "qp_variables": "acceleration" if breakdown_solver.qp.variables is None else "velocity",
+            "proxsuite_rows": breakdown_solver.qp.hard.n_in,
         },
         "mpc_calls": n_calls,
         "repeats": repeats,

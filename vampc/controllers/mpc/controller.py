@@ -72,6 +72,7 @@ from vampc.controllers.mpc.problem import (
     MPCStage,
     SQPSettings,
     check_qp_memory,
+    resolve_qp_variables,
     shift_plan,
 )
 from vampc.controllers.mpc.substeps import force_substep_schedule
@@ -447,6 +448,7 @@ class MPCController(Controller):
             torque_and_force=self.torque_and_force,
             rate_Hz=p.rate_Hz,
             depth_rows=depths_vary(context.features),
+            velocity_variables=resolve_qp_variables(p.sqp.qp_variables, p) == "velocity",
         )
         if p.posture_q_rad is not None and len(p.posture_q_rad) != context.robot.n:
             raise ConfigError(

@@ -63,6 +63,7 @@ __all__ = [
     "check_qp_memory",
     "check_stage",
     "dense_qp_size",
+    "resolve_qp_variables",
     "shift_plan",
 ]
 
@@ -301,6 +302,7 @@ def dense_qp_size(
     torque_and_force: bool,
     first_interval_times: int,
     depth_rows: bool = True,
+    velocity_variables: bool = False,
 ) -> DenseQPSize:
     """The size of the dense QPs of a programme, counted from its parameters (nothing allocated).
 
@@ -318,6 +320,8 @@ def dense_qp_size(
             times ``k / rate_Hz`` < dt).
         depth_rows: With the depth rows (family ``depth``; absent where the depths cannot vary,
             :func:`~vampc.controllers.mpc.constraints.depths_vary`).
+        velocity_variables: The QPs in the velocity changes (``SQPSettings.qp_variables``,
+            :func:`resolve_qp_variables`): the acceleration box is N_c n more rows of both.
     """
     n, m = int(n_joints), int(n_feature_coordinates)
     n_p, n_c, s = params.horizon_steps, params.control_horizon_steps, params.force_substeps
@@ -331,6 +335,8 @@ def dense_qp_size(
     if depth_rows:
         soft += n_p * (m // 2)
     n_u = n_c * n
+    if velocity_variables:
+        hard += n_u
     variables, rows = n_u + soft, hard + 2 * soft
     kkt = 8.0 * ((2 * variables + rows) ** 2 + (2 * n_u + hard + soft) ** 2)
     return DenseQPSize(variables, rows, n_u, hard + soft, kkt)
@@ -344,6 +350,7 @@ def check_qp_memory(
     torque_and_force: bool,
     rate_Hz: float,
     depth_rows: bool = True,
+    velocity_variables: bool = False,
 ) -> DenseQPSize:
     """Refuse a programme whose dense QPs would not fit :data:`QP_MEMORY_BUDGET_BYTES`.
 
@@ -354,6 +361,7 @@ def check_qp_memory(
         torque_and_force: With the torque and force families.
         rate_Hz: The MPC rate, Hz (its times inside the first interval are force rows).
         depth_rows: With the depth rows (:func:`dense_qp_size`).
+        velocity_variables: The QPs in the velocity changes (:func:`dense_qp_size`).
 
     Returns:
         The size (:func:`dense_qp_size`), when it fits.
@@ -375,6 +383,7 @@ def check_qp_memory(
             torque_and_force=torque_and_force,
             first_interval_times=first_times,
             depth_rows=depth_rows,
+            velocity_variables=velocity_variables,
         )
 
     estimate = size(first)
@@ -617,8 +626,31 @@ AUTO_CASADI_MAX_JOINTS = 3
 #: closed loop, U -> y): at N = 6 y costs 15-18 % on the two-link arm and the UR5 (its
 #: transformation and the box's rows, where ProxSuite needs one or two iterations either way);
 #: at N = 10 the two-link arm, the UR5 and the 6-joint Panda are within 11 % either way and the
-#: 7-joint Panda 3.3 -> 2.0 ms; at N = 20 and 40 y is as fast or up to 12x faster.
+#: 7-joint Panda 3.3 -> 2.0 ms; at N = 20 and 40 the two-link arm's median costs up to 25 % (its p99
+#: falls), the UR5's is within 6 % at N = 20 and halves at N = 40, the Pandas' are 2-12x shorter.
 AUTO_VELOCITY_MIN_HORIZON_STEPS = 10
+
+
+def resolve_qp_variables(
+    setting: str, programme: MPCProgrammeParams
+) -> Literal["acceleration", "velocity"]:
+    """The QP variables ``SQPSettings.qp_variables`` asks for, with ``"auto"`` decided.
+
+    ``"auto"``: ``"velocity"`` from :data:`AUTO_VELOCITY_MIN_HORIZON_STEPS` prediction steps on,
+    else ``"acceleration"`` (docs/mpc.md, "QP variables").
+
+    Args:
+        setting: ``"auto"``, ``"acceleration"`` or ``"velocity"``.
+        programme: The programme's parameters (its ``horizon_steps``).
+
+    Returns:
+        ``"acceleration"`` or ``"velocity"``.
+    """
+    if setting == "acceleration":
+        return "acceleration"
+    if setting == "velocity" or programme.horizon_steps >= AUTO_VELOCITY_MIN_HORIZON_STEPS:
+        return "velocity"
+    return "acceleration"
 
 
 @params_dataclass
@@ -677,9 +709,9 @@ class SQPSettings:
             default: ``"velocity"`` from :data:`AUTO_VELOCITY_MIN_HORIZON_STEPS` prediction
             steps, else ``"acceleration"``). The programme and its solution are the same (to
             the QP's tolerance); the QP in y is better conditioned at long horizons: MPC step
-            median at N = 20 on the 7-joint Panda 56 -> 7 ms, on the 6-joint one 7.9 -> 3.5
-            ms, the two-link arm and the UR5 within 10 % (docs/performance.md, "QP
-            variables").
+            median at N = 20 (``vampc bench``) on the 7-joint Panda 55.3 -> 6.8 ms, on the
+            6-joint one 7.6 -> 3.1 ms, the UR5 1.83 -> 1.87 ms and the two-link arm 0.41 -> 0.51
+            ms with shorter p99 tails (docs/performance.md, "QP variables").
     """
 
     mode: Literal["sqp", "rti"] = "rti"

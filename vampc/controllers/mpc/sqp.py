@@ -51,12 +51,12 @@ from vampc.controllers.mpc.posture import add_posture_to_qp, posture_cost, stage
 from vampc.controllers.mpc.prediction import Linearisation, Predictor, predict_states
 from vampc.controllers.mpc.problem import (
     AUTO_CASADI_MAX_JOINTS,
-    AUTO_VELOCITY_MIN_HORIZON_STEPS,
     MPCEvaluation,
     MPCProgramme,
     MPCSolution,
     MPCStage,
     SQPSettings,
+    resolve_qp_variables,
 )
 from vampc.controllers.mpc.qp import DEADLINE_CLOCK, HARD_FEASIBILITY_TOL, SoftQP, SoftQPResult
 from vampc.controllers.mpc.variables import VelocityVariables
@@ -72,7 +72,6 @@ __all__ = [
     "DEADLINE_CLOCKS",
     "SQPSolver",
     "resolve_linearisation",
-    "resolve_qp_variables",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -110,28 +109,6 @@ def resolve_linearisation(setting: str, robot: RobotModel) -> Literal["pinocchio
         ``"pinocchio"`` or ``"casadi"``.
     """
     return _resolve_linearisation(setting, robot)[0]
-
-
-def resolve_qp_variables(
-    setting: str, programme: MPCProgramme
-) -> Literal["acceleration", "velocity"]:
-    """The QP variables ``SQPSettings.qp_variables`` asks for, with ``"auto"`` decided.
-
-    ``"auto"``: ``"velocity"`` from :data:`AUTO_VELOCITY_MIN_HORIZON_STEPS` prediction steps on,
-    else ``"acceleration"`` (docs/mpc.md, "QP variables").
-
-    Args:
-        setting: ``"auto"``, ``"acceleration"`` or ``"velocity"``.
-        programme: The programme (its ``horizon_steps``).
-
-    Returns:
-        ``"acceleration"`` or ``"velocity"``.
-    """
-    if setting == "acceleration":
-        return "acceleration"
-    if setting == "velocity" or programme.horizon_steps >= AUTO_VELOCITY_MIN_HORIZON_STEPS:
-        return "velocity"
-    return "acceleration"
 
 
 def _resolve_linearisation(
