@@ -91,7 +91,7 @@ def test_soft_qp_in_velocities_has_the_solution_in_accelerations(seed: int, pena
     assert np.abs(v.u).max() <= 0.5 + 1e-8
     # ProxSuite saw the QP in y: the rows G T and the box's rows T after them, no box.
     assert qp.hard.C.shape == (qp.n_rows + 8, 8)
-    assert np.all(qp.hard.l_box <= -1e20) and np.all(qp.hard.u_box >= 1e20)
+    assert not qp.hard_solver.box and qp.elastic_solver.box  # the slacks keep theirs
 
 
 def test_soft_qp_in_velocities_returns_accelerations_when_cut_short() -> None:

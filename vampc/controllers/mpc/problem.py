@@ -284,7 +284,8 @@ class DenseQPSize:
         hard_variables: Variables of the hard QP (N_c n).
         hard_rows: Rows of the hard QP (every family's rows, no slacks).
         bytes: Estimated memory of both ProxSuite dense QPs, bytes: 8 (2 n_x + n_in)^2 each,
-            ProxSuite's dense KKT system over the variables, the box and the inequality rows.
+            ProxSuite's dense KKT system over the variables, the box and the inequality rows
+            (the hard stage in the velocity changes has no box: 8 (n_x + n_in)^2).
     """
 
     variables: int
@@ -335,10 +336,12 @@ def dense_qp_size(
     if depth_rows:
         soft += n_p * (m // 2)
     n_u = n_c * n
+    # ProxSuite's box over the hard stage's variables; in the velocity changes the box is rows.
+    hard_box = n_u
     if velocity_variables:
-        hard += n_u
+        hard, hard_box = hard + n_u, 0
     variables, rows = n_u + soft, hard + 2 * soft
-    kkt = 8.0 * ((2 * variables + rows) ** 2 + (2 * n_u + hard + soft) ** 2)
+    kkt = 8.0 * ((2 * variables + rows) ** 2 + (n_u + hard_box + hard + soft) ** 2)
     return DenseQPSize(variables, rows, n_u, hard + soft, kkt)
 
 

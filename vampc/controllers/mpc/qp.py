@@ -317,6 +317,10 @@ class ProxQPSolver:
         clock: The clock of the deadlines and of :attr:`iteration_time_ms`, s (default
             :data:`DEADLINE_CLOCK`; a test may pass a fake one to make a deadline
             deterministic). ``solve_time_ms`` is wall time whatever the clock.
+        box: Whether the QP has the box ``l_box <= x <= u_box`` (default). Without it
+            ProxSuite carries no box rows and the problem's ``l_box``, ``u_box`` are not read
+            (the hard stage in the velocity changes, whose box is rows: 17 % shorter QPs on the
+            two-link arm at N = 20, 4 % on the UR5).
 
     Attributes:
         qp: The ``proxsuite.proxqp.dense.QP`` object (the same object for every solve).
@@ -344,6 +348,7 @@ class ProxQPSolver:
         max_iterations: int = 1000,
         warm_start: Literal["primal", "previous_result"] = "primal",
         clock: Callable[[], float] = DEADLINE_CLOCK,
+        box: bool = True,
     ) -> None:
         if warm_start not in ("primal", "previous_result"):
             raise SolverError(
@@ -352,11 +357,12 @@ class ProxQPSolver:
         self.n_variables = int(n_variables)
         self.n_in = int(n_in)
         self.warm_start = warm_start
+        self.box = bool(box)
         self.qp = proxqp.dense.QP(
             self.n_variables,
             0,
             self.n_in,
-            True,
+            self.box,
             dense_backend=proxqp.dense.DenseBackend.PrimalDualLDLT,
         )
         settings = self.qp.settings
@@ -460,20 +466,21 @@ class ProxQPSolver:
         try:
             prior = deadline_s is not None and self.iteration_time_ms is None
             setup_start = self.clock() if prior else 0.0
+            box = (problem.l_box, problem.u_box) if self.box else ()
             if not self._initialised:
                 qp.init(
-                    problem.H, problem.g, None, None, problem.C, problem.l, problem.u,
-                    problem.l_box, problem.u_box, mu_in=_MU_IN_INITIAL, rho=_RHO_INITIAL,
+                    problem.H, problem.g, None, None, problem.C, problem.l, problem.u, *box,
+                    mu_in=_MU_IN_INITIAL, rho=_RHO_INITIAL,
                 )  # fmt: skip
                 self._initialised = True
             else:
                 # Warm start the primal-dual point, but restart the proximal parameters: a
                 # previous solve may have left mu_in tiny, which made some warm-started solves
                 # take 10^4 iterations (docs/performance.md).
+                box_update = {"l_box": problem.l_box, "u_box": problem.u_box} if self.box else {}
                 qp.update(
                     H=problem.H, g=problem.g, C=problem.C, l=problem.l, u=problem.u,
-                    l_box=problem.l_box, u_box=problem.u_box,
-                    mu_in=_MU_IN_INITIAL, rho=_RHO_INITIAL,
+                    **box_update, mu_in=_MU_IN_INITIAL, rho=_RHO_INITIAL,
                 )  # fmt: skip
             if deadline_s is None:
                 max_iter, max_iter_in = self.max_iterations, self.max_inner_iterations
@@ -718,6 +725,7 @@ class SoftQP:
             eps_abs=eps_abs,
             max_iterations=hard_max_iterations if n_s else max_iterations,
             clock=clock,
+            box=variables is None,  # in y the box is rows; the elastic stage's slacks keep one
         )
         self.elastic_solver = ProxQPSolver(
             n_u + n_s, n_h + 2 * n_s, eps_abs=eps_abs, max_iterations=max_iterations, clock=clock
