@@ -27,6 +27,10 @@ It is solved in two stages with two ProxSuite objects, both allocated once:
 2. otherwise the *elastic* QP with one slack per soft row (a two-sided row is split into its
    two one-sided rows sharing the slack), a tiny Hessian regularisation on the slacks.
 
+Given :class:`~vampc.controllers.mpc.variables.VelocityVariables` (``SQPSettings.qp_variables``),
+both stages solve the same QP in the velocity changes ``y``, ``U = T y``: the caller fills the
+QP in U as always, and the solution is returned in U.
+
 Slack variables are expensive in a dense QP (each adds a variable and an active box row), and
 the hard QP is feasible in nearly every MPC call, so this keeps the common case small
 (docs/performance.md) while defining exactly the programme of docs/mpc.md.
@@ -625,10 +629,16 @@ class SoftQP:
             primal residual) its iterate is the result (status ``"max_iter_reached"``).
         clock: The clock of the deadline, s (default :data:`DEADLINE_CLOCK`; shared with both
             ProxSuite solvers).
+        variables: If given, both stages are solved in the velocity changes ``y`` of
+            :class:`~vampc.controllers.mpc.variables.VelocityVariables` (``U = T y``): the
+            caller still fills the QP in U, and the results are in U. Default None: in U.
 
     Attributes:
         hard: The hard-stage problem data (inspectable): its ``H`` and ``g`` are :attr:`H` and
-            :attr:`g` themselves, its rows and bounds the scaled ones of the last solve.
+            :attr:`g` themselves, its rows and bounds the scaled ones of the last solve; with
+            :attr:`variables`, the QP in y (``T^T H T``, ``T^T g``, the scaled rows ``G T`` and
+            the box's rows ``T`` after them; no box on y).
+        variables: The change of variables, or None.
         elastic: The elastic-stage problem data (inspectable).
         hard_solver: ProxSuite solver of the hard stage (allocated once).
         elastic_solver: ProxSuite solver of the elastic stage (allocated once).
@@ -732,7 +742,8 @@ class SoftQP:
         )
         # Prior of the elastic stage's time per iteration before its first solve: the hard
         # stage's, times the ratio of the squared KKT sizes (dense factorisation updates).
-        hard_kkt, elastic_kkt = 2 * n_u + r_s, 2 * (n_u + n_s) + n_h + 2 * n_s
+        hard_kkt = (2 if variables is None else 1) * n_u + r_s  # in y no box, its rows in r_s
+        elastic_kkt = 2 * (n_u + n_s) + n_h + 2 * n_s
         self._elastic_time_ratio = (elastic_kkt / hard_kkt) ** 2 if hard_kkt else 1.0
 
     def reset(self) -> None:
