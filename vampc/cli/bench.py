@@ -599,10 +599,12 @@ def _print_result(result: dict[str, Any]) -> None:
             f"max {d['max']:.3f} ms"
         )
 
+    variables = result["qp_size"].get("qp_variables", "acceleration")
     print(
         f"{result['scenario']} (N_p = {result['horizon_steps']}, N_c = "
-        f"{result['control_horizon_steps']}, {result['engine']} plant): {result['mpc_calls']} "
-        f"MPC steps"
+        f"{result['control_horizon_steps']}, {result['engine']} plant, QP in the "
+        f"{'velocity changes' if variables == 'velocity' else 'accelerations'}): "
+        f"{result['mpc_calls']} MPC steps"
     )
     print(f"  proxsuite ({result['mode']}) step   {dist(prox)}")
     bare = result["bare_qp_ms"]
