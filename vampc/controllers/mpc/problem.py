@@ -712,8 +712,8 @@ class SQPSettings:
             default: ``"velocity"`` from :data:`AUTO_VELOCITY_MIN_HORIZON_STEPS` prediction
             steps, else ``"acceleration"``). The programme and its solution are the same (to
             the QP's tolerance); the QP in y is better conditioned at long horizons: MPC step
-            median at N = 20 (``vampc bench``) on the 7-joint Panda 55.3 -> 6.8 ms, on the
-            6-joint one 7.6 -> 3.1 ms, the UR5 1.83 -> 1.87 ms and the two-link arm 0.41 -> 0.51
+            median at N = 20 (``vampc bench``) on the 7-joint Panda 55.3 -> 6.4 ms, on the
+            6-joint one 7.6 -> 3.1 ms, the UR5 1.83 -> 1.83 ms and the two-link arm 0.41 -> 0.49
             ms with shorter p99 tails (docs/performance.md, "QP variables").
     """
 
