@@ -625,3 +625,51 @@ def test_sqp_matches_the_ipopt_reference(two_link_ctx: ControllerContext, progra
         assert a.cost == pytest.approx(b.cost, rel=1e-7, abs=1e-6)
         np.testing.assert_allclose(a.torque_pred, b.torque_pred, atol=1e-4)
         np.testing.assert_allclose(a.force_pred, b.force_pred, atol=1e-4)
+
+
+def test_the_selective_elastic_qp_adds_slacks_round_by_round() -> None:
+    # min (u - 3)^2 s.t. u <= 1, u <= 2, u >= -10, all soft with rho = 0.5, box |u| <= 10. The
+    # hard stage stops at u = 1 with multiplier 4 > rho: round 1 gives u <= 1 a slack and keeps
+    # u <= 2 hard, where u = 2 has multiplier 1.5 > rho; round 2 relaxes both: the L1 solution
+    # u = 3 - 2 rho / 2 = 2.5, slacks 1.5 and 0.5, with two slack variables, not three.
+    qp = SoftQP(1, np.array([True, True, True]), slack_penalty=0.5, eps_abs=1e-9)
+    qp.H[:], qp.g[:] = 2.0, -6.0
+    qp.G[:] = 1.0
+    qp.upper[:] = [1.0, 2.0, np.inf]
+    qp.lower[:] = [-np.inf, -np.inf, -10.0]
+    qp.box_lower[:], qp.box_upper[:] = -10.0, 10.0
+    res = qp.solve()
+    assert res.elastic and res.elastic_slacks == 2
+    assert res.u[0] == pytest.approx(2.5, abs=1e-6)
+    np.testing.assert_allclose(res.row_slack, [1.5, 0.5, 0.0], atol=1e-6)
+    assert qp.elastic_solver.n_solves == 0  # the full elastic QP never ran
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_selective_elastic_qp_has_the_full_elastic_solution(seed: int) -> None:
+    # Random strictly convex QPs whose soft rows bind, a few of them cheap to relax: the
+    # selective elastic QP (slacks on those few) gives the full elastic QP's solution.
+    rng = np.random.default_rng(seed)
+    n, r = 6, 30
+    penalty = np.full(r, 1e3)
+    penalty[rng.choice(r, 3, replace=False)] = 1e-2
+
+    def make() -> SoftQP:
+        qp = SoftQP(n, np.ones(r, dtype=bool), slack_penalty=penalty, eps_abs=1e-10)
+        m = rng_qp.normal(size=(n, n))
+        qp.H[:] = m @ m.T + np.eye(n)
+        qp.g[:] = 20.0 * rng_qp.normal(size=n)
+        qp.G[:] = rng_qp.normal(size=(r, n))
+        qp.upper[:] = rng_qp.random(r) + 0.1
+        qp.box_lower[:], qp.box_upper[:] = -5.0, 5.0
+        return qp
+
+    rng_qp = np.random.default_rng(seed + 100)
+    selective = make().solve()
+    rng_qp = np.random.default_rng(seed + 100)
+    full = make().solve(force_elastic=True)
+    assert full.elastic and full.elastic_slacks == r
+    np.testing.assert_allclose(selective.u, full.u, atol=1e-5)
+    np.testing.assert_allclose(selective.row_slack, full.row_slack, atol=1e-5)
+    if selective.elastic:
+        assert selective.elastic_slacks <= r

@@ -10,7 +10,7 @@ from test_mpc_sqp import PROGRAMME, make_stage
 
 from vampc.controllers.mpc.prediction import PredictionMatrices
 from vampc.controllers.mpc.problem import (
-    AUTO_VELOCITY_MIN_HORIZON_STEPS,
+    AUTO_VELOCITY_MIN_CONTROL_STEPS,
     MPCProgramme,
     SQPSettings,
 )
@@ -112,10 +112,13 @@ def test_qp_variables_setting_is_checked() -> None:
         SQPSettings(qp_variables="jerk")  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("horizon", [6, AUTO_VELOCITY_MIN_HORIZON_STEPS - 1, 10, 20])
-def test_auto_solves_in_velocities_from_the_long_horizons_on(horizon: int) -> None:
-    prog = MPCProgramme(horizon_steps=horizon, control_horizon_steps=horizon - 1)
-    long = horizon >= AUTO_VELOCITY_MIN_HORIZON_STEPS
+@pytest.mark.parametrize(
+    ("horizon", "control"), [(6, 5), (10, 9), (10, 10), (20, 5), (20, 19), (40, 39)]
+)
+def test_auto_solves_in_velocities_from_ten_control_steps_on(horizon: int, control: int) -> None:
+    prog = MPCProgramme(horizon_steps=horizon, control_horizon_steps=control)
+    assert AUTO_VELOCITY_MIN_CONTROL_STEPS == 10
+    long = control >= 10
     assert resolve_qp_variables("auto", prog) == ("velocity" if long else "acceleration")
     assert SQPSettings().qp_variables == "auto"
     for setting in ("acceleration", "velocity"):

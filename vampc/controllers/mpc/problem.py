@@ -49,7 +49,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "AUTO_CASADI_MAX_JOINTS",
-    "AUTO_VELOCITY_MIN_HORIZON_STEPS",
+    "AUTO_VELOCITY_MIN_CONTROL_STEPS",
     "CONSTRAINT_FAMILIES",
     "QP_MEMORY_BUDGET_BYTES",
     "DenseQPSize",
@@ -624,14 +624,15 @@ def shift_plan(u: FloatArray, elapsed_s: float, dt_s: float) -> FloatArray:
 AUTO_CASADI_MAX_JOINTS = 3
 
 
-#: ``SQPSettings.qp_variables: auto`` solves the QP in the velocity changes from this many
-#: prediction steps N_p on. Measured (docs/performance.md, "QP variables"; MPC step median in the
-#: closed loop, U -> y): at N = 6 y costs 15-18 % on the two-link arm and the UR5 (its
-#: transformation and the box's rows, where ProxSuite needs one or two iterations either way);
-#: at N = 10 the two-link arm, the UR5 and the 6-joint Panda are within 11 % either way and the
-#: 7-joint Panda 3.3 -> 2.0 ms; at N = 20 and 40 the two-link arm's median costs up to 25 % (its p99
-#: falls), the UR5's is within 6 % at N = 20 and halves at N = 40, the Pandas' are 2-12x shorter.
-AUTO_VELOCITY_MIN_HORIZON_STEPS = 10
+#: ``SQPSettings.qp_variables: auto`` solves the QP in the velocity changes from this many free
+#: control steps N_c on: what conditions the QP in U badly is the number of its blocks, not N_p.
+#: Measured (docs/performance.md, "QP variables"; MPC step median in the closed loop, U -> y): at
+#: N_c = 5 y costs 8-18 % at N_p = 6 and up to 45 % at N_p = 20 (the 7-joint Panda's maximum 61 ->
+#: 181 ms there); at N_c = 9 the two-link arm, the UR5 and the 6-joint Panda are within 11 %
+#: either way and the 7-joint Panda 3.3 -> 2.0 ms; at N_c = 19 and 39 the two-link arm's median
+#: costs up to 25 % (its p99 falls), the UR5's is within 6 % at N_c = 19 and halves at 39, the
+#: Pandas' are 2-12x shorter.
+AUTO_VELOCITY_MIN_CONTROL_STEPS = 10
 
 
 def resolve_qp_variables(
@@ -639,19 +640,19 @@ def resolve_qp_variables(
 ) -> Literal["acceleration", "velocity"]:
     """The QP variables ``SQPSettings.qp_variables`` asks for, with ``"auto"`` decided.
 
-    ``"auto"``: ``"velocity"`` from :data:`AUTO_VELOCITY_MIN_HORIZON_STEPS` prediction steps on,
+    ``"auto"``: ``"velocity"`` from :data:`AUTO_VELOCITY_MIN_CONTROL_STEPS` control steps on,
     else ``"acceleration"`` (docs/mpc.md, "QP variables").
 
     Args:
         setting: ``"auto"``, ``"acceleration"`` or ``"velocity"``.
-        programme: The programme's parameters (its ``horizon_steps``).
+        programme: The programme's parameters (its ``control_horizon_steps``).
 
     Returns:
         ``"acceleration"`` or ``"velocity"``.
     """
     if setting == "acceleration":
         return "acceleration"
-    if setting == "velocity" or programme.horizon_steps >= AUTO_VELOCITY_MIN_HORIZON_STEPS:
+    if setting == "velocity" or programme.control_horizon_steps >= AUTO_VELOCITY_MIN_CONTROL_STEPS:
         return "velocity"
     return "acceleration"
 
@@ -709,8 +710,8 @@ class SQPSettings:
             itself), ``"velocity"`` (the velocity changes ``v_k = dq_k - dq0``, ``U = T y``
             with T constant and block bidiagonal,
             :class:`~vampc.controllers.mpc.variables.VelocityVariables`) or ``"auto"`` (the
-            default: ``"velocity"`` from :data:`AUTO_VELOCITY_MIN_HORIZON_STEPS` prediction
-            steps, else ``"acceleration"``). The programme and its solution are the same (to
+            default: ``"velocity"`` from :data:`AUTO_VELOCITY_MIN_CONTROL_STEPS` control steps
+            N_c, else ``"acceleration"``). The programme and its solution are the same (to
             the QP's tolerance); the QP in y is better conditioned at long horizons: MPC step
             median at N = 20 (``vampc bench``) on the 7-joint Panda 55.3 -> 6.4 ms, on the
             6-joint one 7.6 -> 3.1 ms, the UR5 1.83 -> 1.83 ms and the two-link arm 0.41 -> 0.49

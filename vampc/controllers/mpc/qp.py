@@ -132,6 +132,11 @@ _MU_IN_INITIAL = 1e-2
 # its force bound: "primal_infeasible" with a feasible x and a 1e-3 margin). Infeasibility is
 # only reported when certain; the hard stage's iteration cap still hands over quickly.
 _EPS_PRIMAL_INFEASIBLE = 1e-9
+# Rounds of the selective elastic QP (SoftQP._selective_elastic): slacks on the soft rows whose
+# hard-stage multiplier exceeds its penalty, then on those of the last round, before the full
+# elastic QP. The two-link arm at N_p = 20, N_c = 5 (t = 3.88 s): one row out of 202 needed a
+# slack; the full elastic QP (212 variables, 406 rows) took 49 iterations, 69 ms.
+_SELECTIVE_ROUNDS = 3
 # Runs of the hard stage from its own iterate, while it runs out of iterations with every soft
 # row's multiplier within its penalty, before the elastic QP (SoftQP.solve). One was enough on
 # the 6-joint Panda at N = 20; the 7-joint one (scenarios/panda_7dof_eye_in_hand.yaml) at
@@ -593,6 +598,8 @@ class SoftQPResult:
         deadline_hit: True if the deadline cut the solve short (status ``"deadline"``): ``u`` is
             then the last iterate of the stage that ran (the starting point if none ran), not
             checked against any row (the caller checks the hard rows).
+        elastic_slacks: Slack variables of the elastic QP that gave ``u`` (the selective one's
+            few, or one per soft row); 0 without an elastic stage.
     """
 
     u: FloatArray
@@ -602,6 +609,7 @@ class SoftQPResult:
     iterations: int
     solve_time_ms: float
     deadline_hit: bool = False
+    elastic_slacks: int = 0
 
 
 class SoftQP:
@@ -859,6 +867,18 @@ class SoftQP:
                     u=self._u(res.x), row_slack=np.zeros(self.n_rows), elastic=False,
                     status=res.status, iterations=iterations, solve_time_ms=elapsed,
                 )  # fmt: skip
+            if (
+                self.n_slacks
+                and (res.solved or feasible)
+                and np.isfinite(res.x).all()
+                and not (deadline_s is not None and self.clock() >= deadline_s)
+            ):
+                # Solved, with some soft rows' multipliers above their penalties: the L1
+                # solution needs slacks there (and, if anywhere else, where the next rounds find
+                # them): a small elastic QP before the full one.
+                selective = self._selective_elastic(res, inv, iterations, elapsed, deadline_s)
+                if selective is not None:
+                    return selective
             if self.n_slacks == 0:
                 u = self._u(res.x)
                 self._raise_if_failed(res.status, u, "hard", self._hard_violation(u))
@@ -908,8 +928,96 @@ class SoftQP:
         row_slack[self.soft_index] = np.maximum(res.x[n_u:], 0.0)
         return SoftQPResult(
             u=u, row_slack=row_slack, elastic=True, status=res.status,
-            iterations=iterations, solve_time_ms=elapsed,
+            iterations=iterations, solve_time_ms=elapsed, elastic_slacks=self.n_slacks,
         )  # fmt: skip
+
+    def _selective_elastic(
+        self,
+        hard: QPResult,
+        inv_norm: FloatArray,
+        iterations: int,
+        elapsed_ms: float,
+        deadline_s: float | None,
+    ) -> SoftQPResult | None:
+        """The L1 solution from elastic QPs with slacks on a few soft rows, or None.
+
+        Round 1 gives a slack to each soft row whose hard-stage multiplier exceeds its penalty
+        (``|z_r| / ||G_r|| > rho_r``) and keeps every other row hard; its solution is the L1
+        solution if every soft row without a slack has its multiplier within its penalty (the
+        exact-penalty argument of the hard stage, module docstring). Otherwise the rows that
+        break it get slacks too, for up to :data:`_SELECTIVE_ROUNDS` rounds. None (the caller
+        solves the full elastic QP) when a round is not solved, its iterate is not finite, or
+        the rounds run out; a round cut short by the deadline returns its iterate.
+
+        Args:
+            hard: The solved hard stage (its iterate warm-starts the first round).
+            inv_norm: The solver rows' scale factors ``1 / ||G_r||``.
+            iterations: ProxSuite iterations so far (the hard stage's).
+            elapsed_ms: ProxSuite time so far, ms.
+            deadline_s: The solve's deadline on :attr:`clock`, s, or None.
+        """
+        h = self.hard
+        n_u, r_s = self.n_u, h.n_in
+        soft = self.soft_index
+        penalty = np.zeros(r_s)
+        penalty[soft] = self.slack_penalty
+        is_soft = np.zeros(r_s, dtype=bool)
+        is_soft[soft] = True
+        multiplier = np.abs(hard.z) * inv_norm
+        slack_rows = np.flatnonzero(is_soft & (multiplier > penalty))
+        x_start = hard.x
+        for _ in range(_SELECTIVE_ROUNDS):
+            k = slack_rows.shape[0]
+            if k == 0 or k >= self.n_slacks:
+                return None  # nothing to select, or every row: the full elastic QP
+            kept = np.setdiff1d(np.arange(r_s), slack_rows)
+            e = QPProblem.zeros(n_u + k, kept.shape[0] + 2 * k)
+            e.H[:n_u, :n_u] = h.H
+            e.H[n_u:, n_u:] = _SLACK_REGULARISATION * np.eye(k)
+            e.g[:n_u] = h.g
+            e.g[n_u:] = penalty[slack_rows]
+            m = kept.shape[0]
+            e.C[:m, :n_u] = h.C[kept]
+            e.l[:m], e.u[:m] = h.l[kept], h.u[kept]
+            lo, up = m + np.arange(k), m + k + np.arange(k)
+            cols = n_u + np.arange(k)
+            e.C[lo, :n_u] = e.C[up, :n_u] = h.C[slack_rows]
+            e.C[lo, cols] = inv_norm[slack_rows]  # (G U + sigma) / ||G|| >= lower
+            e.C[up, cols] = -inv_norm[slack_rows]  # (G U - sigma) / ||G|| <= upper
+            e.l[lo], e.u[lo] = h.l[slack_rows], INFINITY
+            e.l[up], e.u[up] = -INFINITY, h.u[slack_rows]
+            e.l_box[:n_u], e.u_box[:n_u] = h.l_box, h.u_box
+            e.l_box[n_u:], e.u_box[n_u:] = 0.0, INFINITY
+            solver = ProxQPSolver(
+                n_u + k, m + 2 * k, eps_abs=self._eps_abs,
+                max_iterations=self.elastic_solver.max_iterations, clock=self.clock,
+            )  # fmt: skip
+            x0 = np.concatenate([x_start, np.zeros(k)])
+            res = solver.solve(e, x0, deadline_s=deadline_s)
+            iterations += res.iterations
+            elapsed_ms += res.solve_time_ms
+            # The soft rows are the first r of the solver's rows (in y the box's rows after
+            # them are hard), so a solver row's index is its row of G.
+            row_slack = np.zeros(self.n_rows)
+            row_slack[slack_rows] = np.maximum(res.x[n_u:], 0.0)
+            if res.deadline_hit:
+                return SoftQPResult(
+                    u=self._u(res.x[:n_u]), row_slack=row_slack, elastic=True,
+                    status="deadline", iterations=iterations, solve_time_ms=elapsed_ms,
+                    deadline_hit=True, elastic_slacks=k,
+                )  # fmt: skip
+            if not (res.solved and np.isfinite(res.x).all()):
+                return None
+            over = kept[is_soft[kept] & (np.abs(res.z[:m]) * inv_norm[kept] > penalty[kept])]
+            if over.shape[0] == 0:
+                return SoftQPResult(
+                    u=self._u(res.x[:n_u]), row_slack=row_slack, elastic=True,
+                    status=res.status, iterations=iterations, solve_time_ms=elapsed_ms,
+                    elastic_slacks=k,
+                )  # fmt: skip
+            slack_rows = np.union1d(slack_rows, over)
+            x_start = res.x[:n_u]
+        return None
 
     def _deadline_result(
         self,

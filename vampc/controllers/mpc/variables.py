@@ -19,7 +19,7 @@ sign, ``q_i = q0 + i dt dq0 + dt sum_{k<i} (v_k + v_{k+1}) / 2``, not growing we
 7-joint Panda at N = 20 the Hessian's condition number is 1e11 and ProxSuite's iterations per
 QP fall from a median of 189 to 32 (docs/performance.md, "QP variables").
 :class:`~vampc.controllers.mpc.qp.SoftQP` solves in y when given one
-(``SQPSettings.qp_variables``: ``velocity``, or ``auto`` from N_p = 10 prediction steps on);
+(``SQPSettings.qp_variables``: ``velocity``, or ``auto`` from N_c = 10 control steps on);
 everything outside it stays in U.
 
 (The positions ``q_1..q_{N_c}`` as variables, the other natural choice, make T dense, with
