@@ -261,6 +261,35 @@ def test_the_elastic_stage_does_not_start_after_the_deadline() -> None:
     assert qp.elastic_solver.n_solves == 0 and n_elastic == 1
 
 
+def two_row_relaxed_qp(clock) -> SoftQP:
+    """min (u - 3)^2 s.t. u <= 1, u <= 2, u >= -10 (soft, rho = 0.5), |u| <= 10: the selective
+    elastic QP needs two rounds (tests/test_mpc_sqp.py)."""
+    qp = SoftQP(1, np.array([True, True, True]), slack_penalty=0.5, clock=clock)
+    qp.H[:], qp.g[:], qp.G[:] = 2.0, -6.0, 1.0
+    qp.upper[:] = [1.0, 2.0, np.inf]
+    qp.lower[:] = [-np.inf, -np.inf, -10.0]
+    qp.box_lower[:], qp.box_upper[:] = -10.0, 10.0
+    return qp
+
+
+def test_the_selective_elastic_qp_keeps_the_deadline() -> None:
+    # Time left: the two rounds run, the L1 solution.
+    res = two_row_relaxed_qp(FrozenClock()).solve(deadline_s=1.0)
+    assert res.elastic and res.elastic_slacks == 2 and not res.deadline_hit
+    assert res.u[0] == pytest.approx(2.5, abs=1e-5)
+
+    class Late(FrozenClock):
+        # the deadline passes during the hard stage: no selective round starts
+        def __call__(self) -> float:
+            self.t += 0.5
+            return self.t
+
+    qp = two_row_relaxed_qp(Late())
+    res = qp.solve(deadline_s=1.2)
+    assert res.deadline_hit and res.status == "deadline" and not res.elastic
+    assert res.elastic_slacks == 0 and qp.elastic_solver.n_solves == 0
+
+
 def test_a_truncated_elastic_stage_reports_the_deadline() -> None:
     qp = conflicting_soft_qp(FrozenClock())
     preset(qp.elastic_solver, outer_ms=1.0)
