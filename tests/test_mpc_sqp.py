@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -579,11 +580,12 @@ def test_ur5_six_joints(ur5: RobotModel) -> None:
     assert np.linalg.norm(sol.s_pred[-1] - stage.reference_features_px[-1]) < 0.5 * e0
 
 
-def tight_sqp(ctx: ControllerContext, prog: MPCProgramme) -> SQPSolver:
+def tight_sqp(ctx: ControllerContext, prog: MPCProgramme, **options: Any) -> SQPSolver:
     """The SQP iterated to 1e-7 rad/s^2, for comparisons with the IPOPT reference.
 
     Steps of 1e-7 rad/s^2 need QPs far tighter than the closed loop's default (1e-6 on unit rows
-    leaves ~1e-4 N on the force rows, i.e. steps of ~3e-6 rad/s^2 of QP noise).
+    leaves ~1e-4 N on the force rows, i.e. steps of ~3e-6 rad/s^2 of QP noise). ``options``:
+    more SQP settings.
     """
     return SQPSolver(
         ctx,
@@ -593,6 +595,7 @@ def tight_sqp(ctx: ControllerContext, prog: MPCProgramme) -> SQPSolver:
         step_tolerance_rad_s2=1e-7,
         max_iterations=30,
         qp_eps_abs=1e-9,
+        **options,
     )
 
 

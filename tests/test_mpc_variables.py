@@ -6,16 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from paper_case import Q_START, paper_context, paper_features
-from test_mpc_sqp import PROGRAMME, make_stage
+from test_mpc_sqp import PROGRAMME, make_stage, tight_sqp
 
 from vampc.controllers.mpc.prediction import PredictionMatrices
 from vampc.controllers.mpc.problem import (
     AUTO_VELOCITY_MIN_CONTROL_STEPS,
     MPCProgramme,
     SQPSettings,
+    resolve_qp_variables,
 )
 from vampc.controllers.mpc.qp import SoftQP
-from vampc.controllers.mpc.sqp import SQPSolver, resolve_qp_variables
 from vampc.controllers.mpc.variables import VelocityVariables
 from vampc.errors import ConfigError, SolverError
 from vampc.model.robot import RobotModel
@@ -137,16 +137,7 @@ def test_sqp_in_velocities_solves_the_same_programme(two_link: RobotModel, horiz
     stage = make_stage(ctx, Q_START, dq0=np.array([0.2, -0.1]), n_p=horizon)
     plans = []
     for variables in ("acceleration", "velocity"):
-        solver = SQPSolver(
-            ctx,
-            prog,
-            mode="sqp",
-            deadline_ms=None,
-            step_tolerance_rad_s2=1e-8,
-            max_iterations=30,
-            qp_eps_abs=1e-10,
-            qp_variables=variables,
-        )
+        solver = tight_sqp(ctx, prog, qp_variables=variables)
         sol = solver.solve(stage)
         assert sol.converged
         assert (solver.qp.variables is None) == (variables == "acceleration")

@@ -118,20 +118,14 @@ def test_seven_joints_without_the_posture_term_drift_to_a_stop() -> None:
     assert compute_metrics(log, scenario)["settled_force_error_N"] < -5.0
 
 
-def test_seven_joints_at_n20_continue_the_hard_stage_instead_of_the_elastic_qp() -> None:
-    """At N = 20 the 7-joint Panda's hard QPs at the end of the approach have no active row
-    (every multiplier 0) and converge slowly on the dual side: up to 7 runs of 50 iterations.
-    They run on while each run reduces the residuals, never the elastic QP (830 variables, 8 s
-    a step before: 1 s of closed loop took 59 s). From 1.2 s on some are still out of
-    iterations after 10 runs, or stall, with every row met: they are returned as they are, not
-    handed to the elastic QP (6-15 s each, the first at 1.36 s). These are the QPs in U
-    (``qp_variables: acceleration``; at N = 20 the default solves in the velocity changes, whose
-    QPs need no continuation: the next test)."""
+def _hard_stage_runs_at_n20(qp_variables: str) -> tuple[Any, Any, list[int]]:
+    """1.5 s of the 7-joint Panda at N = 20 (N_c = 19) with ``sqp.qp_variables``: the log, the
+    SQP solver and the hard-stage ProxSuite runs of each MPC step."""
     from vampc.controllers.mpc.sqp import SQPSolver
     from vampc.sim.loop import build_controller
 
     scenario = load_scenario(SCENARIO_7)
-    sqp = {**scenario.controller_params("proposed").get("sqp", {}), "qp_variables": "acceleration"}
+    sqp = {**scenario.controller_params("proposed").get("sqp", {}), "qp_variables": qp_variables}
     controller = build_controller(
         scenario, params={"horizon_steps": 20, "control_horizon_steps": 19, "sqp": sqp}
     )
@@ -144,31 +138,29 @@ def test_seven_joints_at_n20_continue_the_hard_stage_instead_of_the_elastic_qp()
 
     controller.on_step = count
     log = simulate(scenario, controller, duration_s=1.5)
+    return log, solver, runs
+
+
+def test_seven_joints_at_n20_continue_the_hard_stage_instead_of_the_elastic_qp() -> None:
+    """At N = 20 the 7-joint Panda's hard QPs at the end of the approach have no active row
+    (every multiplier 0) and converge slowly on the dual side: up to 7 runs of 50 iterations.
+    They run on while each run reduces the residuals, never the elastic QP (830 variables, 8 s
+    a step before: 1 s of closed loop took 59 s). From 1.2 s on some are still out of
+    iterations after 10 runs, or stall, with every row met: they are returned as they are, not
+    handed to the elastic QP (6-15 s each, the first at 1.36 s). These are the QPs in U
+    (``qp_variables: acceleration``; at N_c = 19 the default solves in the velocity changes,
+    whose QPs need no continuation: the next test)."""
+    log, solver, runs = _hard_stage_runs_at_n20("acceleration")
     assert log.status == "completed"
-    assert solver.qp.elastic_solver.n_solves == 0
+    assert solver.qp.variables is None and solver.qp.elastic_solver.n_solves == 0
     assert max(runs) >= 3  # the capped run and at least two continuations
 
 
 def test_seven_joints_at_n20_solve_in_the_velocity_changes_without_continuations() -> None:
-    """The default at N = 20 (``qp_variables: auto``) solves the QPs in the velocity changes
+    """The default at N_c = 19 (``qp_variables: auto``) solves the QPs in the velocity changes
     (docs/mpc.md, "QP variables"): the same 1.5 s needs neither the elastic QP nor a hard stage
     run again (each of the QPs in U above ran up to 10 times)."""
-    from vampc.controllers.mpc.sqp import SQPSolver
-    from vampc.sim.loop import build_controller
-
-    scenario = load_scenario(SCENARIO_7)
-    controller = build_controller(
-        scenario, params={"horizon_steps": 20, "control_horizon_steps": 19}
-    )
-    solver = controller.solver
-    assert isinstance(solver, SQPSolver) and solver.qp.variables is not None
-    runs: list[int] = []
-
-    def count(step: Any) -> None:
-        runs.append(solver.qp.hard_solver.n_solves - sum(runs))
-
-    controller.on_step = count
-    log = simulate(scenario, controller, duration_s=1.5)
+    log, solver, runs = _hard_stage_runs_at_n20("auto")
     assert log.status == "completed"
-    assert solver.qp.elastic_solver.n_solves == 0
+    assert solver.qp.variables is not None and solver.qp.elastic_solver.n_solves == 0
     assert max(runs) <= 2
