@@ -58,6 +58,7 @@ from vampc.controllers.mpc.problem import MPCStage, shift_plan
 from vampc.controllers.mpc.qp import INFINITY, proxqp
 from vampc.controllers.mpc.sqp import SQPSolver
 from vampc.controllers.mpc.substeps import force_substep_schedule
+from vampc.controllers.mpc.variables import VelocityVariables
 from vampc.errors import VampcError
 from vampc.scenario.load import load_scenario
 from vampc.sim.loop import build_controller, controller_context, simulate
@@ -70,7 +71,7 @@ OUT = Path(__file__).resolve().parent / "results"
 EPS_ABS = 1e-6
 HARD_MAX_ITER = 50
 MU_IN = 1e-2
-RHO = 1e-6
+RHO = 1e-9  # vampc's since the third session (1e-6 in the first run of this script)
 EPS_PRIMAL_INF = 1e-9
 MIN_ROW_NORM = 1e-12
 
@@ -668,6 +669,50 @@ def time_dense(qps: list[CondensedQP]) -> tuple[np.ndarray, list[dict[str, Any]]
     return 1e3 * np.array(times), out
 
 
+def velocity_qp(d: CondensedQP, var: VelocityVariables) -> tuple[CondensedQP, float]:
+    """The same hard-stage QP in the velocity changes (``SoftQP`` with ``VelocityVariables``):
+    ``T^T H T``, ``T^T g``, the rows ``G T`` and the box's rows ``T``, unit-norm; and its
+    transformation time, ms (what ``SoftQP`` adds to the QP in U)."""
+    t0 = time.perf_counter()
+    n_u = d.H.shape[0]
+    h, work = np.empty_like(d.H), np.empty_like(d.H)
+    var.hessian(d.H, h, work)
+    rows = np.vstack([var.right_multiply(d.G), var.matrix])
+    lower = np.concatenate([d.lower, d.box_lo])
+    upper = np.concatenate([d.upper, d.box_up])
+    inv = np.sqrt(np.einsum("ij,ij->i", rows, rows))
+    inv[inv < MIN_ROW_NORM] = 1.0
+    inv = 1.0 / inv
+    y = replace(
+        d, H=h, g=var.right_multiply(d.g), C=rows * inv[:, None], l=finite(lower * inv),
+        u=finite(upper * inv), box_lo=np.full(n_u, -INFINITY), box_up=np.full(n_u, INFINITY),
+        x0=var.velocities(d.x0), inv_norm=inv,
+    )  # fmt: skip
+    return y, 1e3 * (time.perf_counter() - t0)
+
+
+def time_velocity(qps: list[CondensedQP]) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """ProxSuite time of the QPs in y (no box: SoftQP's hard stage in the velocity changes)."""
+    n_u, r = qps[0].H.shape[0], qps[0].C.shape[0]
+    qp = proxqp.dense.QP(n_u, 0, r, False, dense_backend=proxqp.dense.DenseBackend.PrimalDualLDLT)
+    _settings(qp)
+    times, out = [], []
+    for k, d in enumerate(qps):
+        t0 = time.perf_counter()
+        if k == 0:
+            qp.init(d.H, d.g, None, None, d.C, d.l, d.u, mu_in=MU_IN, rho=RHO)
+        else:
+            qp.update(H=d.H, g=d.g, C=d.C, l=d.l, u=d.u, mu_in=MU_IN, rho=RHO)
+        qp.solve(d.x0, None, None)
+        times.append(time.perf_counter() - t0)
+        res = qp.results
+        out.append(
+            {"x": np.array(res.x), "z": np.array(res.z[:r]), "status": res.info.status,
+             "iter": res.info.iter}
+        )  # fmt: skip
+    return 1e3 * np.array(times), out
+
+
 def time_sparse(
     lift: SparseLift, data: list[dict[str, Any]], x0s: list[np.ndarray]
 ) -> tuple[np.ndarray, list[dict[str, Any]]]:
@@ -700,6 +745,67 @@ def stats(x: np.ndarray) -> dict[str, float]:
     }
 
 
+def _dense_forms(
+    solver: SQPSolver, builder: CondensedBuilder, prog: Any, qps: list[CondensedQP], repeats: int
+) -> dict[str, Any]:
+    """The condensed QPs in U and in the velocity changes: times, iterations, hard-stage fails."""
+    var = VelocityVariables(solver.n, prog.control_horizon_steps, prog.prediction_dt_s)
+    qps_y, build_y = [], np.full(len(qps), np.inf)
+    for k, d in enumerate(qps):
+        for _ in range(repeats):
+            dy, ms = velocity_qp(d, var)
+            build_y[k] = min(build_y[k], ms)
+        qps_y.append(dy)
+    t_dense = np.full(len(qps), np.inf)
+    t_vel = np.full(len(qps), np.inf)
+    for _ in range(repeats):  # interleaved, the same conditions
+        td, out_d = time_dense(qps)
+        tv, out_v = time_velocity(qps_y)
+        t_dense = np.minimum(t_dense, td)
+        t_vel = np.minimum(t_vel, tv)
+    solved = proxqp.PROXQP_SOLVED
+    soft, r, rho = builder.soft, builder.r, solver.programme.slack_penalty * builder.scale
+
+    def fails(data: list[CondensedQP], outs: list[dict[str, Any]]) -> int:
+        # not solved within the cap, or a soft row's multiplier above rho: the elastic QP
+        return sum(
+            o["status"] != solved
+            or (soft.any() and np.max(np.abs(o["z"][:r][soft] * d.inv_norm[:r][soft])) > rho)
+            for d, o in zip(data, outs, strict=True)
+        )
+
+    du_v = [
+        float(np.abs(var.accelerations(ov["x"]) - od["x"]).max())
+        for ov, od in zip(out_v, out_d, strict=True)
+        if ov["status"] == solved and od["status"] == solved
+    ]
+    n_u = solver.n_u
+    return {
+        "condensed": {
+            "variables": n_u,
+            "rows": r,
+            "box": n_u,
+            "nnz": int(n_u * (n_u + 1) // 2 + np.count_nonzero(qps[-1].C)),
+            "nnz_dense_storage": int(n_u**2 + r * n_u),
+            "qp_ms": stats(t_dense),
+            "iterations_median": float(np.median([o["iter"] for o in out_d])),
+            "not_solved": int(sum(o["status"] != solved for o in out_d)),
+            "hard_stage_fails": int(fails(qps, out_d)),
+        },
+        "velocity": {
+            "variables": n_u,
+            "rows": r + n_u,
+            "qp_ms": stats(t_vel),
+            "build_ms": stats(build_y),
+            "iterations_median": float(np.median([o["iter"] for o in out_v])),
+            "not_solved": int(sum(o["status"] != solved for o in out_v)),
+            "hard_stage_fails": int(fails(qps_y, out_v)),
+            "U_max_abs_diff_to_condensed_rad_s2": max(du_v, default=float("nan")),
+        },
+        "_out_condensed": out_d,
+    }
+
+
 def run_case(
     scenario: Any, stages: list[MPCStage], n_steps: int, repeats: int, check: bool
 ) -> dict[str, Any]:
@@ -714,9 +820,10 @@ def run_case(
     prog = ctrl.programme
     solver = SQPSolver(ctx, prog, ctrl.params.sqp)
     builder = CondensedBuilder(solver)
-    layout = row_layout(solver)
-    lift = SparseLift(solver, layout)
-    lift.w, lift.reg = builder.w, builder.reg
+    try:
+        layout: RowLayout | None = row_layout(solver)
+    except ValueError:  # a family the sparse lift does not know (the depth rows): dense forms only
+        layout = None
     ext = [extend_stage(s, ctx, prog, base_dt) for s in stages]
     result: dict[str, Any] = {
         "N": n_steps,
@@ -745,6 +852,16 @@ def run_case(
         t_prev = stage.t_s
         qps.append(d)
 
+    result.update(_dense_forms(solver, builder, prog, qps, repeats))
+    if layout is None:
+        result.pop("_out_condensed")
+        nan = float("nan")
+        result["condensed"]["build_ms"] = {"median": nan, "p95": nan, "max": nan}
+        result["sparse"] = None
+        return result
+    lift = SparseLift(solver, layout)
+    lift.w, lift.reg = builder.w, builder.reg
+
     # Per-state blocks, the sparse QPs and the build times.
     sparse_data, x0s = [], []
     lift_resid = 0.0
@@ -767,24 +884,12 @@ def run_case(
         sparse_data.append(sd)
         x0s.append(lift.x0(d))
 
-    t_dense = np.full(len(qps), np.inf)
     t_sparse = np.full(len(qps), np.inf)
     for _ in range(repeats):
-        td, out_d = time_dense(qps)
         ts, out_s = time_sparse(lift, sparse_data, x0s)
-        t_dense = np.minimum(t_dense, td)
         t_sparse = np.minimum(t_sparse, ts)
-
+    out_d = result.pop("_out_condensed")
     solved = proxqp.PROXQP_SOLVED
-    soft = builder.soft
-    fail_d = 0
-    for d, o in zip(qps, out_d, strict=True):
-        ok = o["status"] == solved and (
-            not soft.any()
-            or np.max(np.abs(o["z"][soft] * d.inv_norm[soft]))
-            <= solver.programme.slack_penalty * builder.scale
-        )
-        fail_d += not ok
     both = [
         k for k in range(len(qps)) if out_d[k]["status"] == solved and out_s[k]["status"] == solved
     ]
@@ -819,20 +924,9 @@ def run_case(
                 float(np.abs(np.array(qs.results.x)[: solver.n_u] - np.array(qd.results.x)).max())
             )
     sd0 = sparse_data[0]
+    result["condensed"]["build_ms"] = stats(build_c)
     result.update(
         {
-            "condensed": {
-                "variables": solver.n_u,
-                "rows": builder.r,
-                "box": solver.n_u,
-                "nnz": int(solver.n_u * (solver.n_u + 1) // 2 + np.count_nonzero(qps[-1].C)),
-                "nnz_dense_storage": int(solver.n_u**2 + builder.r * solver.n_u),
-                "qp_ms": stats(t_dense),
-                "build_ms": stats(build_c),
-                "iterations_median": float(np.median([o["iter"] for o in out_d])),
-                "not_solved": int(sum(o["status"] != solved for o in out_d)),
-                "hard_stage_fails": int(fail_d),
-            },
             "sparse": {
                 "variables": lift.nx,
                 "rows": lift.n_rows,
@@ -874,13 +968,22 @@ def _fit_sparse(cases: list[dict[str, Any]], value: Any) -> tuple[float, float, 
     return float(math.exp(logc)), float(e), float(d)
 
 
-def scaling_laws(cases: list[dict[str, Any]]) -> dict[str, Any]:
+def scaling_laws(all_cases: list[dict[str, Any]]) -> dict[str, Any]:
     """Fits of the median ProxSuite time: condensed a (N_c n)^b, sparse c N^e n^d; crossovers.
 
     Three fits each: the time per QP over all cases (capped QPs included, as vampc's hard stage
     runs them), the time per QP over the cases whose hard stage never fails, and the time per
-    ProxSuite iteration (median time / median iterations), the formulation's own cost.
+    ProxSuite iteration (median time / median iterations), the formulation's own cost; over the
+    cases with a sparse QP. ``dense_all_cases``: the condensed QP in U and in y over every case.
     """
+    dense: dict[str, Any] = {"cases": len(all_cases)}
+    for key in ("condensed", "velocity"):
+        points = [(c["N_c"] * c["n"], c[key]["qp_ms"]["median"]) for c in all_cases if key in c]
+        a, b = fit_law(points) if len(points) >= 2 else (float("nan"), float("nan"))
+        dense[key] = {"a_ms": a, "b": b, "form": "t = a (N_c n)^b"}
+    cases = [c for c in all_cases if c.get("sparse")]
+    if len(cases) < 2:
+        return {"dense_all_cases": dense, "first_measured_N_sparse_faster": {}}
 
     def per_it(key: str) -> Any:
         return lambda c: c[key]["qp_ms"]["median"] / max(c[key]["iterations_median"], 1.0)
@@ -904,8 +1007,25 @@ def scaling_laws(cases: list[dict[str, Any]]) -> dict[str, Any]:
     ):
         a, b = fit_law([(c["N_c"] * c["n"], cond(c)) for c in subset])
         cs, e, d = _fit_sparse(subset, spar)
+        vel_key = {"per_qp_all": "qp", "per_qp_solved": "qp", "per_iteration": "it"}[label]
+        with_v = [c for c in subset if "velocity" in c]
+        av = bv = float("nan")
+        if len(with_v) >= 2:
+            av, bv = fit_law(
+                [
+                    (
+                        c["N_c"] * c["n"],
+                        c["velocity"]["qp_ms"]["median"]
+                        / (
+                            max(c["velocity"]["iterations_median"], 1.0) if vel_key == "it" else 1.0
+                        ),
+                    )
+                    for c in with_v
+                ]
+            )
         laws[label] = {
             "cases": len(subset),
+            "velocity": {"a_ms": av, "b": bv, "form": "t = a (N_c n)^b"},
             "condensed": {"a_ms": a, "b": b, "form": "t = a (N_c n)^b"},
             "sparse": {"c_ms": cs, "e": e, "d": d, "form": "t = c N^e n^d"},
             "crossover_N": {},
@@ -948,6 +1068,7 @@ def scaling_laws(cases: list[dict[str, Any]]) -> dict[str, Any]:
             None,
         )
     laws["first_measured_N_sparse_faster"] = measured
+    laws["dense_all_cases"] = dense
     return laws
 
 
@@ -963,17 +1084,31 @@ def write_markdown(out: dict[str, Any], path: Path) -> None:
         f"in t = [{out['settings']['t_start']}, {out['settings']['t_end']}) s; wall {out['wall_s']:.0f} s.",
         "",
         "| robot | n | N | N_c | condensed vars x rows (nnz) | median / p95 ms | build ms | fails | "
+        "in y: rows | median / p95 ms | transform ms | fails | iterations U / y | "
         "sparse vars x rows + eq (nnz) | median / p95 ms | build ms | not solved | dU tight |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in out["cases"]:
         d, s = c["condensed"], c["sparse"]
+        v = c.get("velocity")
+        sparse = (
+            f"{s['variables']} x {s['rows']} + {s['equalities']} ({s['nnz']}) | "
+            f"{s['qp_ms']['median']:.3f} / {s['qp_ms']['p95']:.3f} | {s['build_ms']['median']:.3f} | "
+            f"{s['not_solved']}/{c['calls']} | {c['tight_tolerance_U_max_abs_diff_rad_s2']:.1g}"
+            if s
+            else "not lifted (depth rows) | | | |"
+        )
+        vel = (
+            f"{v['rows']} | {v['qp_ms']['median']:.3f} / {v['qp_ms']['p95']:.3f} | "
+            f"{v['build_ms']['median']:.3f} | {v['hard_stage_fails']}/{c['calls']} | "
+            f"{d['iterations_median']:.0f} / {v['iterations_median']:.0f}"
+            if v
+            else "| | | |"
+        )
         lines.append(
             f"| {c['robot']} | {c['n']} | {c['N']} | {c['N_c']} | {d['variables']} x {d['rows']} ({d['nnz']}) | "
             f"{d['qp_ms']['median']:.3f} / {d['qp_ms']['p95']:.3f} | {d['build_ms']['median']:.3f} | "
-            f"{d['hard_stage_fails']}/{c['calls']} | {s['variables']} x {s['rows']} + {s['equalities']} ({s['nnz']}) | "
-            f"{s['qp_ms']['median']:.3f} / {s['qp_ms']['p95']:.3f} | {s['build_ms']['median']:.3f} | "
-            f"{s['not_solved']}/{c['calls']} | {c['tight_tolerance_U_max_abs_diff_rad_s2']:.1g} |"
+            f"{d['hard_stage_fails']}/{c['calls']} | {vel} | {sparse} |"
         )
     for x in out.get("not_measured", []):
         lines.append(
@@ -982,17 +1117,27 @@ def write_markdown(out: dict[str, Any], path: Path) -> None:
     law = out["laws"]
     lines += [
         "",
-        "| fit | cases | condensed | sparse | crossover N per robot |",
-        "|---|---|---|---|---|",
+        "| fit | cases | condensed | in y | sparse | crossover N per robot (condensed, sparse) |",
+        "|---|---|---|---|---|---|",
     ]
+    dense = law["dense_all_cases"]
+    lines.append(
+        f"| dense_all_cases | {dense['cases']} | {dense['condensed']['a_ms']:.3g} ms (N_c n)^"
+        f"{dense['condensed']['b']:.2f} | {dense['velocity']['a_ms']:.3g} ms (N_c n)^"
+        f"{dense['velocity']['b']:.2f} | | |"
+    )
     for label in ("per_qp_all", "per_qp_solved", "per_iteration"):
+        if label not in law:
+            continue
         f = law[label]
         lc, ls = f["condensed"], f["sparse"]
+        lv = f.get("velocity", {"a_ms": float("nan"), "b": float("nan")})
         cross = ", ".join(
             f"{r}: {'-' if x is None else f'{x:.0f}'}" for r, x in f["crossover_N"].items()
         )
         lines.append(
             f"| {label} | {f['cases']} | {lc['a_ms']:.3g} ms (N_c n)^{lc['b']:.2f} | "
+            f"{lv['a_ms']:.3g} ms (N_c n)^{lv['b']:.2f} | "
             f"{ls['c_ms']:.3g} ms N^{ls['e']:.2f} n^{ls['d']:.2f} | {cross} |"
         )
     lines += [
@@ -1052,10 +1197,18 @@ def main() -> None:
             res["stage_extension_max_diff"] = ext_check
             res["wall_s"] = time.perf_counter() - t0
             cases.append(res)
-            c, s = res["condensed"], res["sparse"]
-            print(
+            c, s, v = res["condensed"], res["sparse"], res["velocity"]
+            head = (
                 f"{name} n={res['n']} N={n_steps}: condensed {c['variables']}x{c['rows']} "
                 f"{c['qp_ms']['median']:.3f}/{c['qp_ms']['p95']:.3f} ms (fails {c['hard_stage_fails']}) | "
+                f"in y {v['qp_ms']['median']:.3f}/{v['qp_ms']['p95']:.3f} ms (fails {v['hard_stage_fails']}, "
+                f"dU {v['U_max_abs_diff_to_condensed_rad_s2']:.2g})"
+            )
+            if s is None:
+                print(f"{head} | sparse: not lifted ({res['wall_s']:.1f} s)", flush=True)
+                continue
+            print(
+                f"{head} | "
                 f"sparse {s['variables']}x{s['rows']}+{s['equalities']} {s['qp_ms']['median']:.3f}/{s['qp_ms']['p95']:.3f} ms "
                 f"| du {res['solution_max_abs_diff_rad_s2']:.2g} gap {res['objective_max_rel_gap']:.1g} "
                 f"tight du {res['tight_tolerance_U_max_abs_diff_rad_s2']:.1g} lift {res['lift_residual']:.1g} "
