@@ -636,26 +636,29 @@ def _settings(qp: Any) -> None:
     s.initial_guess = proxqp.InitialGuess.WARM_START
 
 
-def _dense_solve(qp: Any, d: CondensedQP, *, first: bool) -> None:
-    """``init`` (first call) or ``update``, then a primal warm-started ``solve`` of ``d``."""
+def _dense_solve(qp: Any, d: CondensedQP, *, first: bool, box: bool = True) -> None:
+    """``init`` (first call) or ``update``, then a primal warm-started ``solve`` of ``d`` (with
+    its box, or without one: the QP in the velocity changes)."""
+    bounds = (d.box_lo, d.box_up) if box else ()
     if first:
-        qp.init(d.H, d.g, None, None, d.C, d.l, d.u, d.box_lo, d.box_up, mu_in=MU_IN, rho=RHO)
+        qp.init(d.H, d.g, None, None, d.C, d.l, d.u, *bounds, mu_in=MU_IN, rho=RHO)
     else:
-        qp.update(
-            H=d.H, g=d.g, C=d.C, l=d.l, u=d.u, l_box=d.box_lo, u_box=d.box_up,
-            mu_in=MU_IN, rho=RHO,
-        )  # fmt: skip
+        boxes = {"l_box": d.box_lo, "u_box": d.box_up} if box else {}
+        qp.update(H=d.H, g=d.g, C=d.C, l=d.l, u=d.u, **boxes, mu_in=MU_IN, rho=RHO)
     qp.solve(d.x0, None, None)
 
 
-def time_dense(qps: list[CondensedQP]) -> tuple[np.ndarray, list[dict[str, Any]]]:
+def time_dense(
+    qps: list[CondensedQP], *, box: bool = True
+) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """ProxSuite time of a sequence of dense QPs (``box=False``: in the velocity changes)."""
     n_u, r = qps[0].H.shape[0], qps[0].C.shape[0]
-    qp = proxqp.dense.QP(n_u, 0, r, True, dense_backend=proxqp.dense.DenseBackend.PrimalDualLDLT)
+    qp = proxqp.dense.QP(n_u, 0, r, box, dense_backend=proxqp.dense.DenseBackend.PrimalDualLDLT)
     _settings(qp)
     times, out = [], []
     for k, d in enumerate(qps):
         t0 = time.perf_counter()
-        _dense_solve(qp, d, first=k == 0)
+        _dense_solve(qp, d, first=k == 0, box=box)
         times.append(time.perf_counter() - t0)
         res = qp.results
         out.append(
@@ -689,28 +692,6 @@ def velocity_qp(d: CondensedQP, var: VelocityVariables) -> tuple[CondensedQP, fl
         x0=var.velocities(d.x0), inv_norm=inv,
     )  # fmt: skip
     return y, 1e3 * (time.perf_counter() - t0)
-
-
-def time_velocity(qps: list[CondensedQP]) -> tuple[np.ndarray, list[dict[str, Any]]]:
-    """ProxSuite time of the QPs in y (no box: SoftQP's hard stage in the velocity changes)."""
-    n_u, r = qps[0].H.shape[0], qps[0].C.shape[0]
-    qp = proxqp.dense.QP(n_u, 0, r, False, dense_backend=proxqp.dense.DenseBackend.PrimalDualLDLT)
-    _settings(qp)
-    times, out = [], []
-    for k, d in enumerate(qps):
-        t0 = time.perf_counter()
-        if k == 0:
-            qp.init(d.H, d.g, None, None, d.C, d.l, d.u, mu_in=MU_IN, rho=RHO)
-        else:
-            qp.update(H=d.H, g=d.g, C=d.C, l=d.l, u=d.u, mu_in=MU_IN, rho=RHO)
-        qp.solve(d.x0, None, None)
-        times.append(time.perf_counter() - t0)
-        res = qp.results
-        out.append(
-            {"x": np.array(res.x), "z": np.array(res.z[:r]), "status": res.info.status,
-             "iter": res.info.iter}
-        )  # fmt: skip
-    return 1e3 * np.array(times), out
 
 
 def time_sparse(
@@ -760,7 +741,7 @@ def _dense_forms(
     t_vel = np.full(len(qps), np.inf)
     for _ in range(repeats):  # interleaved, the same conditions
         td, out_d = time_dense(qps)
-        tv, out_v = time_velocity(qps_y)
+        tv, out_v = time_dense(qps_y, box=False)
         t_dense = np.minimum(t_dense, td)
         t_vel = np.minimum(t_vel, tv)
     solved = proxqp.PROXQP_SOLVED
