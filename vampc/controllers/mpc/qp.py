@@ -24,7 +24,10 @@ It is solved in two stages with two ProxSuite objects, both allocated once:
    up to ``_HARD_CONTINUATIONS`` times (no slack is needed, only iterations); still out of
    iterations after that with an iterate that meets every row to ``eps_abs``, that iterate is
    the result (feasible, short of optimality only: the elastic QP would have nothing to relax);
-2. otherwise the *elastic* QP with one slack per soft row (a two-sided row is split into its
+2. otherwise, if the hard stage was solved with some soft multipliers above their penalties,
+   the *selective* elastic QP: slacks on those rows only, more in up to ``_SELECTIVE_ROUNDS``
+   rounds while a row without one has its multiplier above its penalty (the same argument);
+3. otherwise the *elastic* QP with one slack per soft row (a two-sided row is split into its
    two one-sided rows sharing the slack), a tiny Hessian regularisation on the slacks.
 
 Given :class:`~vampc.controllers.mpc.variables.VelocityVariables` (``SQPSettings.qp_variables``),
