@@ -104,18 +104,25 @@ def test_seven_joints_with_the_posture_term_press_and_keep_the_bounds() -> None:
 
 
 @pytest.mark.slow
-def test_seven_joints_without_the_posture_term_drift_to_a_stop() -> None:
-    """The motivation of the posture term: with q_posture 0 the self-motion drifts until joint 1
-    reaches its position limit and the safety supervisor stops the run (at 3.0 s), before the
-    force is built up."""
+def test_seven_joints_without_the_posture_term_drift_and_miss_the_force() -> None:
+    """The motivation of the posture term: with q_posture 0 the self-motion drifts (more than
+    twice the travel with the term) and the pass misses its force targets. How it misses them
+    follows the drift's details, which the QP's rounding moves: until the selective elastic QP
+    joint 1 reached its limit and the safety supervisor stopped the run at 2.99 s (settled
+    -7.9 N); since, the run completes with 1.85 rad of travel, 1.22 N of overshoot and +0.34 N
+    settled (docs/reproduction.md)."""
     from vampc.sim.loop import build_controller
 
     scenario = load_scenario(SCENARIO_7)
     log = simulate(scenario, build_controller(scenario, params={"q_posture": 0.0}))
-    stops = [e for e in log.events if e["kind"] == "controlled_stop"]
-    assert stops and "joint 1 position" in stops[0]["reason"] and stops[0]["t_s"] < 4.0
     assert _excursion_rad(log) > 1.5
-    assert compute_metrics(log, scenario)["settled_force_error_N"] < -5.0
+    metrics = compute_metrics(log, scenario)
+    stopped = any(e["kind"] == "controlled_stop" for e in log.events)
+    missed = (
+        metrics["force_overshoot_N"] > DELTA_F_N + OVERSHOOT_TOL_N
+        or abs(metrics["settled_force_error_N"]) > 0.2
+    )
+    assert stopped or missed
 
 
 def _hard_stage_runs_at_n20(qp_variables: str) -> tuple[Any, Any, list[int]]:
