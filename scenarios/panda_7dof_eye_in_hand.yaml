@@ -1,7 +1,7 @@
 # The polishing pass of panda_eye_in_hand.yaml with all 7 arm joints: the camera pose pins 6
 # of them, and the MPC's posture term (q_posture, docs/mpc.md "Posture") holds the self-motion
-# the four points leave free. Without it (q_posture: 0) the plan drifts along the self-motion
-# until joint 1 reaches its position limit and the safety supervisor stops the run (3.0 s).
+# the four points leave free. Without it (q_posture: 0) the plan drifts 1.85 rad along the
+# self-motion and the pass misses its force targets (1.22 N overshoot; docs/reproduction.md).
 name: panda_7dof_eye_in_hand
 description: "Panda, all 7 joints, wrist camera on four table points, 10 N polishing pass, MuJoCo, mu = 0.3, posture term"
 
