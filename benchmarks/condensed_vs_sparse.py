@@ -264,7 +264,7 @@ def row_layout(solver: SQPSolver) -> RowLayout:
         if c.family == "torque":
             steps += list(np.arange(r) // n)
             kinds += [2] * r
-        elif c.family == "image":
+        elif c.family in ("image", "depth"):  # step-major rows on q_i (depth: one per point)
             steps += list(1 + np.arange(r) // (r // n_p))
             kinds += [0] * r
         elif c.family == "force":
@@ -499,6 +499,8 @@ class SparseLift:
                 else np.zeros((0, n))
             )
         out["terminal"] = coeffs[f["terminal"].start][0]
+        if "depth" in f:  # dZ/dq of each point at each step, (N k, n)
+            out["jz"] = np.stack([coeffs[r][0] for r in range(f["depth"].start, f["depth"].stop)])
         return out
 
     def build(
@@ -537,8 +539,13 @@ class SparseLift:
                 offs.append(off)
         parts.append(blocks["terminal"])
         offs.append(np.array([blocks["terminal"] @ qbar[n_p]]))
-        parts += [np.ones(n_p * n), np.ones(n_p * n), np.ones(self.n_u)]
+        parts += [np.ones(n_p * n), np.ones(n_p * n)]
         offs += [qbar[1:].reshape(-1), np.tile(dq0, n_p)]
+        if "depth" in f:
+            jz = blocks["jz"]
+            parts.append(jz.reshape(-1))
+            offs.append(np.einsum("rj,rj->r", jz, qbar[self.layout.step[f["depth"]]]))
+        parts.append(np.ones(self.n_u))
         data = np.concatenate(parts)
         offset = np.concatenate(offs)
         # Unit-norm rows (the dense QP's rule), on the sparse rows.
@@ -608,6 +615,9 @@ def condense(lift: SparseLift, blocks: dict[str, Any], qp: CondensedQP) -> np.nd
     parts.append((blocks["terminal"] @ mats.q_from_u[n_p])[None, :])
     parts.append(qp.G[f["joint_position"]])
     parts.append(qp.G[f["joint_velocity"]])
+    if "depth" in f:
+        steps = lift.layout.step[f["depth"]]
+        parts.append(np.einsum("rj,rju->ru", blocks["jz"], mats.q_from_u[steps]))
     G = np.concatenate(parts)
     a = ds_du.reshape(-1, lift.n_u)
     H = np.matmul(a.T, a)
