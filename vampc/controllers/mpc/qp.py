@@ -721,7 +721,8 @@ class SoftQP:
         self._solver_hard_rows = _rows(self._solver_hard_index)
         self._soft_rows = _rows(self.soft_index)
         self._soft_multipliers = np.zeros(self.soft_index.shape[0])
-        # Elastic rows: hard rows, then each soft row twice (lower side, upper side).
+        # Elastic rows: hard rows, then each soft row twice (lower side, upper side), written by
+        # _write_elastic at each elastic solve; the slacks' own terms are constant.
         n_h = r_s - n_s
         self.elastic = QPProblem.zeros(n_u + n_s, n_h + 2 * n_s)
         e = self.elastic
@@ -729,12 +730,6 @@ class SoftQP:
         e.H[n_u:, n_u:] = _SLACK_REGULARISATION * np.eye(n_s)
         e.l_box[n_u:] = 0.0
         e.u_box[n_u:] = INFINITY
-        rows_lo = n_h + np.arange(n_s)
-        rows_up = n_h + n_s + np.arange(n_s)
-        e.C[rows_lo, n_u + np.arange(n_s)] = 1.0  # G U + sigma >= lower
-        e.C[rows_up, n_u + np.arange(n_s)] = -1.0  # G U - sigma <= upper
-        self._rows_lo, self._rows_up = rows_lo, rows_up
-        self._slack_cols = n_u + np.arange(n_s)
         self._elastic_x0 = np.zeros(n_u + n_s)
         self._initial_y = np.zeros(n_u)
         self._inv_norm = np.ones(r_s)
@@ -861,19 +856,15 @@ class SoftQP:
                 and res.status == "max_iter_reached"
                 and res.primal_residual <= self._eps_abs
             )
-            if (
-                (res.solved or feasible)
-                and np.isfinite(res.x).all()
-                and self._multipliers_within_penalty(res.z, inv)
-            ):
+            usable = (res.solved or feasible) and bool(np.isfinite(res.x).all())
+            if usable and self._multipliers_within_penalty(res.z, inv):
                 return SoftQPResult(
                     u=self._u(res.x), row_slack=np.zeros(self.n_rows), elastic=False,
                     status=res.status, iterations=iterations, solve_time_ms=elapsed,
                 )  # fmt: skip
             if (
                 self.n_slacks
-                and (res.solved or feasible)
-                and np.isfinite(res.x).all()
+                and usable
                 and not (deadline_s is not None and self.clock() >= deadline_s)
             ):
                 # Solved, with some soft rows' multipliers above their penalties: the L1
@@ -892,25 +883,7 @@ class SoftQP:
             if deadline_s is not None and self.clock() >= deadline_s:
                 return self._deadline_result(res.x, None, False, iterations, elapsed)
         e = self.elastic
-        n_h = self._solver_hard_index.shape[0]
-        hard_rows, soft_rows = self._solver_hard_rows, self._soft_rows
-        e.H[:n_u, :n_u] = h.H
-        e.g[:n_u] = h.g
-        e.C[:n_h, :n_u] = h.C[hard_rows]
-        e.l[:n_h] = h.l[hard_rows]
-        e.u[:n_h] = h.u[hard_rows]
-        g_soft = h.C[soft_rows]
-        inv_soft = inv[soft_rows]
-        e.C[self._rows_lo, :n_u] = g_soft
-        e.C[self._rows_up, :n_u] = g_soft
-        e.C[self._rows_lo, self._slack_cols] = inv_soft  # (G U + sigma) / ||G|| >= lower
-        e.C[self._rows_up, self._slack_cols] = -inv_soft  # (G U - sigma) / ||G|| <= upper
-        e.l[self._rows_lo] = h.l[soft_rows]
-        e.u[self._rows_lo] = INFINITY
-        e.l[self._rows_up] = -INFINITY
-        e.u[self._rows_up] = h.u[soft_rows]
-        e.l_box[:n_u] = h.l_box
-        e.u_box[:n_u] = h.u_box
+        self._write_elastic(e, self._solver_hard_rows, self._soft_rows, inv)
         x0 = None
         if initial is not None:
             x0 = self._elastic_x0
@@ -974,23 +947,12 @@ class SoftQP:
             if k == 0 or k >= self.n_slacks:
                 return None  # nothing to select, or every row: the full elastic QP
             kept = np.setdiff1d(np.arange(r_s), slack_rows)
-            e = QPProblem.zeros(n_u + k, kept.shape[0] + 2 * k)
-            e.H[:n_u, :n_u] = h.H
-            e.H[n_u:, n_u:] = _SLACK_REGULARISATION * np.eye(k)
-            e.g[:n_u] = h.g
-            e.g[n_u:] = penalty[slack_rows]
             m = kept.shape[0]
-            e.C[:m, :n_u] = h.C[kept]
-            e.l[:m], e.u[:m] = h.l[kept], h.u[kept]
-            lo, up = m + np.arange(k), m + k + np.arange(k)
-            cols = n_u + np.arange(k)
-            e.C[lo, :n_u] = e.C[up, :n_u] = h.C[slack_rows]
-            e.C[lo, cols] = inv_norm[slack_rows]  # (G U + sigma) / ||G|| >= lower
-            e.C[up, cols] = -inv_norm[slack_rows]  # (G U - sigma) / ||G|| <= upper
-            e.l[lo], e.u[lo] = h.l[slack_rows], INFINITY
-            e.l[up], e.u[up] = -INFINITY, h.u[slack_rows]
-            e.l_box[:n_u], e.u_box[:n_u] = h.l_box, h.u_box
+            e = QPProblem.zeros(n_u + k, m + 2 * k)
+            e.H[n_u:, n_u:] = _SLACK_REGULARISATION * np.eye(k)
+            e.g[n_u:] = penalty[slack_rows]
             e.l_box[n_u:], e.u_box[n_u:] = 0.0, INFINITY
+            self._write_elastic(e, kept, slack_rows, inv_norm)
             solver = ProxQPSolver(
                 n_u + k, m + 2 * k, eps_abs=self._eps_abs,
                 max_iterations=self.elastic_solver.max_iterations, clock=self.clock,
@@ -1021,6 +983,41 @@ class SoftQP:
             slack_rows = np.union1d(slack_rows, over)
             x_start = res.x[:n_u]
         return None
+
+    def _write_elastic(
+        self,
+        e: QPProblem,
+        hard_rows: slice | NDArray[np.intp],
+        slack_rows: slice | NDArray[np.intp],
+        inv_norm: FloatArray,
+    ) -> None:
+        """The hard stage's QP with slacks into the elastic problem ``e`` (the full one, or a
+        selective one): its H, g and box on the first n_u variables, the rows ``hard_rows`` as
+        they are, then each of ``slack_rows`` twice, its lower side then its upper side, with
+        the slack's column ``1 / ||G_r||`` so that the slacks keep the rows' units. The slacks'
+        own Hessian, penalties and box are the caller's (constant for the full problem)."""
+        h, n_u = self.hard, self.n_u
+        n_h = e.n_in - 2 * (e.n_variables - n_u)
+        k = e.n_variables - n_u
+        lo, up = n_h + np.arange(k), n_h + k + np.arange(k)
+        cols = n_u + np.arange(k)
+        e.H[:n_u, :n_u] = h.H
+        e.g[:n_u] = h.g
+        e.C[:n_h, :n_u] = h.C[hard_rows]
+        e.l[:n_h] = h.l[hard_rows]
+        e.u[:n_h] = h.u[hard_rows]
+        g_soft = h.C[slack_rows]
+        inv_soft = inv_norm[slack_rows]
+        e.C[lo, :n_u] = g_soft
+        e.C[up, :n_u] = g_soft
+        e.C[lo, cols] = inv_soft  # (G U + sigma) / ||G|| >= lower
+        e.C[up, cols] = -inv_soft  # (G U - sigma) / ||G|| <= upper
+        e.l[lo] = h.l[slack_rows]
+        e.u[lo] = INFINITY
+        e.l[up] = -INFINITY
+        e.u[up] = h.u[slack_rows]
+        e.l_box[:n_u] = h.l_box
+        e.u_box[:n_u] = h.u_box
 
     def _deadline_result(
         self,
