@@ -144,6 +144,8 @@ def test_horizon_steps_override_changes_the_programme() -> None:
     assert (size["qp_variables"], own_size["qp_variables"]) == ("velocity", "acceleration")
     assert size["proxsuite_rows"] == size["rows"] + size["variables"]
     assert own_size["proxsuite_rows"] == own_size["rows"]
+    # row_screening: auto screens the 242 rows of the default scenario at N = 20, not N = 3's.
+    assert size["row_screening"] is True and own_size["row_screening"] is False
     # The larger programme costs more linearisation per step than the small one.
     assert (
         result["breakdown"]["linearise"]["median_ms"] > own["breakdown"]["linearise"]["median_ms"]

@@ -16,6 +16,7 @@ from vampc.controllers.mpc.problem import (
     resolve_qp_variables,
 )
 from vampc.controllers.mpc.qp import SoftQP
+from vampc.controllers.mpc.sqp import SQPSolver
 from vampc.controllers.mpc.variables import VelocityVariables
 from vampc.errors import ConfigError, SolverError
 from vampc.model.robot import RobotModel
@@ -52,11 +53,20 @@ def test_velocities_are_the_predicted_velocity_changes(n: int, n_c: int, dt: flo
 
 
 def random_soft_qp(
-    seed: int, n: int, n_c: int, dt: float, penalty: float, variables: bool
+    seed: int,
+    n: int,
+    n_c: int,
+    dt: float,
+    penalty: float,
+    variables: bool,
+    screening: bool = False,
+    rows: int | None = None,
 ) -> SoftQP:
-    """A strictly convex QP in U with dense soft and hard rows and a binding box."""
+    """A strictly convex QP in U with dense soft and hard rows (n n_c of them, or ``rows``) and a
+    binding box."""
     rng = np.random.default_rng(seed)
-    n_u, r = n * n_c, n * n_c
+    n_u = n * n_c
+    r = n_u if rows is None else rows
     soft = rng.random(r) < 0.6
     qp = SoftQP(
         n_u,
@@ -64,6 +74,7 @@ def random_soft_qp(
         slack_penalty=penalty,
         eps_abs=1e-10,
         variables=VelocityVariables(n, n_c, dt) if variables else None,
+        screening=screening,
     )
     m = rng.normal(size=(n_u, n_u))
     qp.H[:] = m @ m.T + 0.1 * np.eye(n_u)
@@ -125,8 +136,11 @@ def test_auto_solves_in_velocities_from_ten_control_steps_on(horizon: int, contr
         assert resolve_qp_variables(setting, prog) == setting
 
 
-@pytest.mark.parametrize("horizon", [6, 20])
-def test_sqp_in_velocities_solves_the_same_programme(two_link: RobotModel, horizon: int) -> None:
+def sqp_plans(
+    two_link: RobotModel, horizon: int, option: str, values: tuple[str, ...]
+) -> list[tuple[SQPSolver, np.ndarray]]:
+    """The converged plans of the two-link arm's stage at ``horizon`` (N_c = horizon - 1), one
+    per value of the SQP setting ``option``, with their solvers."""
     ctx = paper_context(two_link, paper_features(two_link))
     prog = MPCProgramme(
         horizon_steps=horizon,
@@ -135,11 +149,19 @@ def test_sqp_in_velocities_solves_the_same_programme(two_link: RobotModel, horiz
         torque_margin_beyond_first_Nm=PROGRAMME.torque_margin_beyond_first_Nm,
     )
     stage = make_stage(ctx, Q_START, dq0=np.array([0.2, -0.1]), n_p=horizon)
-    plans = []
-    for variables in ("acceleration", "velocity"):
-        solver = tight_sqp(ctx, prog, qp_variables=variables)
+    out = []
+    for value in values:
+        solver = tight_sqp(ctx, prog, **{option: value})
         sol = solver.solve(stage)
         assert sol.converged
-        assert (solver.qp.variables is None) == (variables == "acceleration")
-        plans.append(sol.u)
-    np.testing.assert_allclose(plans[1], plans[0], atol=1e-5)
+        out.append((solver, sol.u))
+    return out
+
+
+@pytest.mark.parametrize("horizon", [6, 20])
+def test_sqp_in_velocities_solves_the_same_programme(two_link: RobotModel, horizon: int) -> None:
+    (u_solver, u_plan), (y_solver, y_plan) = sqp_plans(
+        two_link, horizon, "qp_variables", ("acceleration", "velocity")
+    )
+    assert u_solver.qp.variables is None and y_solver.qp.variables is not None
+    np.testing.assert_allclose(y_plan, u_plan, atol=1e-5)

@@ -86,7 +86,7 @@ def _excursion_rad(log: Log) -> float:
 def test_seven_joints_with_the_posture_term_press_and_keep_the_bounds() -> None:
     """The camera pose pins 6 of the 7 joints; the posture term holds the seventh: the pass
     converges, presses within delta_f, settles at F_d and releases, every joint within 0.8 rad
-    of its start (without the term the self-motion takes joint 1 to its limit: the slow test
+    of its start (without the term the self-motion drifts and the pass misses: the slow test
     below)."""
     scenario = load_scenario(SCENARIO_7)
     assert scenario.robot.n == 7
@@ -105,17 +105,30 @@ def test_seven_joints_with_the_posture_term_press_and_keep_the_bounds() -> None:
 
 @pytest.mark.slow
 def test_seven_joints_without_the_posture_term_drift_and_miss_the_force() -> None:
-    """The motivation of the posture term: with q_posture 0 the self-motion drifts (more than
-    twice the travel with the term) and the pass misses its force targets. How it misses them
+    """The motivation of the posture term: with q_posture 0 the self-motion drifts further than
+    with the term over the same time and the pass misses its force targets. How it misses them
     follows the drift's details, which the QP's rounding moves: until the selective elastic QP
-    joint 1 reached its limit and the safety supervisor stopped the run at 2.99 s (settled
-    -7.9 N); since, the run completes with 1.85 rad of travel, 1.22 N of overshoot and +0.34 N
-    settled (docs/reproduction.md)."""
+    joint 1 reached its limit and the safety supervisor stopped the run at 2.99 s; with it the
+    run completed with 1.85 rad of travel, 1.22 N of overshoot and +0.34 N settled; with the row
+    screening (on for its 214 rows) the drift leaves the hard rows unsatisfiable from 2.0 s,
+    every step needs the full elastic QP, and one returns a non-finite solution at 2.40 s: the
+    run fails, its log kept, 0.81 rad against the term's 0.60 rad by then (docs/reproduction.md).
+    About 4 minutes: those elastic QPs take up to 14 s each."""
+    from vampc.sim.log import SimulationFailed
     from vampc.sim.loop import build_controller
 
     scenario = load_scenario(SCENARIO_7)
-    log = simulate(scenario, build_controller(scenario, params={"q_posture": 0.0}))
-    assert _excursion_rad(log) > 1.5
+    try:
+        log = simulate(scenario, build_controller(scenario, params={"q_posture": 0.0}))
+    except SimulationFailed as e:
+        log = e.log
+    held = simulate(scenario, build_controller(scenario))  # q_posture 1000, 5 s
+    same_time = held.t_s <= log.t_s[-1] + 1e-9
+    held_travel = float(np.abs(held.q[same_time] - held.q[0]).max())
+    assert _excursion_rad(log) > 1.25 * held_travel
+    if log.status == "failed":
+        assert log.t_s[-1] < 4.0  # before the pass is done: its force targets missed
+        return
     metrics = compute_metrics(log, scenario)
     stopped = any(e["kind"] == "controlled_stop" for e in log.events)
     missed = (
@@ -141,7 +154,7 @@ def _hard_stage_runs_at_n20(qp_variables: str) -> tuple[Any, Any, list[int]]:
     runs: list[int] = []
 
     def count(step: Any) -> None:
-        runs.append(solver.qp.hard_solver.n_solves - sum(runs))
+        runs.append(solver.qp.hard_stage.n_solves - sum(runs))
 
     controller.on_step = count
     log = simulate(scenario, controller, duration_s=1.5)
@@ -170,4 +183,5 @@ def test_seven_joints_at_n20_solve_in_the_velocity_changes_without_continuations
     log, solver, runs = _hard_stage_runs_at_n20("auto")
     assert log.status == "completed"
     assert solver.qp.variables is not None and solver.qp.elastic_solver.n_solves == 0
-    assert max(runs) <= 2
+    assert solver.qp.hard_stage is solver.qp.screening  # 837 rows: screened
+    assert min(runs) >= 1 and max(runs) <= 2

@@ -428,6 +428,8 @@ def run_bench(
             # What ProxSuite solves: in U, or in the velocity changes with the box as rows.
             "qp_variables": "acceleration" if breakdown_solver.qp.variables is None else "velocity",
             "proxsuite_rows": breakdown_solver.qp.hard.n_in,
+            # Whether the hard stage is solved on a working set of those rows (row_screening).
+            "row_screening": breakdown_solver.qp.screening is not None,
         },
         "mpc_calls": n_calls,
         "repeats": repeats,
@@ -600,10 +602,11 @@ def _print_result(result: dict[str, Any]) -> None:
         )
 
     variables = result["qp_size"].get("qp_variables", "acceleration")
+    screened = ", rows screened" if result["qp_size"].get("row_screening") else ""
     print(
         f"{result['scenario']} (N_p = {result['horizon_steps']}, N_c = "
         f"{result['control_horizon_steps']}, {result['engine']} plant, QP in the "
-        f"{'velocity changes' if variables == 'velocity' else 'accelerations'}): "
+        f"{'velocity changes' if variables == 'velocity' else 'accelerations'}{screened}): "
         f"{result['mpc_calls']} MPC steps"
     )
     print(f"  proxsuite ({result['mode']}) step   {dist(prox)}")

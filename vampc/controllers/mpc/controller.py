@@ -449,6 +449,7 @@ class MPCController(Controller):
             rate_Hz=p.rate_Hz,
             depth_rows=depths_vary(context.features),
             velocity_variables=resolve_qp_variables(p.sqp.qp_variables, p) == "velocity",
+            row_screening=p.sqp.row_screening,
         )
         if p.posture_q_rad is not None and len(p.posture_q_rad) != context.robot.n:
             raise ConfigError(

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import Field, ValidationInfo, field_validator
 
+from vampc.controllers.mpc.screening import working_set_capacities
 from vampc.controllers.mpc.substeps import SUBSTEP_MERGE_FRACTION, force_substep_schedule
 from vampc.errors import ConfigError, ControllerError
 from vampc.params import (
@@ -49,6 +50,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "AUTO_CASADI_MAX_JOINTS",
+    "AUTO_SCREENING_MIN_ROWS",
     "AUTO_VELOCITY_MIN_CONTROL_STEPS",
     "CONSTRAINT_FAMILIES",
     "QP_MEMORY_BUDGET_BYTES",
@@ -64,6 +66,7 @@ __all__ = [
     "check_stage",
     "dense_qp_size",
     "resolve_qp_variables",
+    "resolve_row_screening",
     "shift_plan",
 ]
 
@@ -304,6 +307,7 @@ def dense_qp_size(
     first_interval_times: int,
     depth_rows: bool = True,
     velocity_variables: bool = False,
+    row_screening: str = "off",
 ) -> DenseQPSize:
     """The size of the dense QPs of a programme, counted from its parameters (nothing allocated).
 
@@ -323,6 +327,10 @@ def dense_qp_size(
             :func:`~vampc.controllers.mpc.constraints.depths_vary`).
         velocity_variables: The QPs in the velocity changes (``SQPSettings.qp_variables``,
             :func:`resolve_qp_variables`): the acceleration box is N_c n more rows of both.
+        row_screening: ``SQPSettings.row_screening``: with the screening
+            (:func:`resolve_row_screening`), the hard stage's smaller ProxSuite QPs of about
+            1/2, 1/4, ... of its rows (:class:`~vampc.controllers.mpc.qp.ScreenedQPSolver`)
+            count too.
     """
     n, m = int(n_joints), int(n_feature_coordinates)
     n_p, n_c, s = params.horizon_steps, params.control_horizon_steps, params.force_substeps
@@ -342,6 +350,9 @@ def dense_qp_size(
         hard, hard_box = hard + n_u, 0
     variables, rows = n_u + soft, hard + 2 * soft
     kkt = 8.0 * ((2 * variables + rows) ** 2 + (n_u + hard_box + hard + soft) ** 2)
+    if resolve_row_screening(row_screening, hard + soft):
+        for size in working_set_capacities(hard + soft):
+            kkt += 8.0 * (n_u + hard_box + size) ** 2
     return DenseQPSize(variables, rows, n_u, hard + soft, kkt)
 
 
@@ -354,6 +365,7 @@ def check_qp_memory(
     rate_Hz: float,
     depth_rows: bool = True,
     velocity_variables: bool = False,
+    row_screening: str = "off",
 ) -> DenseQPSize:
     """Refuse a programme whose dense QPs would not fit :data:`QP_MEMORY_BUDGET_BYTES`.
 
@@ -365,6 +377,7 @@ def check_qp_memory(
         rate_Hz: The MPC rate, Hz (its times inside the first interval are force rows).
         depth_rows: With the depth rows (:func:`dense_qp_size`).
         velocity_variables: The QPs in the velocity changes (:func:`dense_qp_size`).
+        row_screening: ``SQPSettings.row_screening`` (:func:`dense_qp_size`).
 
     Returns:
         The size (:func:`dense_qp_size`), when it fits.
@@ -387,6 +400,7 @@ def check_qp_memory(
             first_interval_times=first_times,
             depth_rows=depth_rows,
             velocity_variables=velocity_variables,
+            row_screening=row_screening,
         )
 
     estimate = size(first)
@@ -657,6 +671,34 @@ def resolve_qp_variables(
     return "acceleration"
 
 
+#: ``SQPSettings.row_screening: auto`` screens the hard stage's rows from this many rows (the rows
+#: ProxSuite sees: the programme's, plus the acceleration box's in the velocity changes) on.
+#: Measured (docs/performance.md, "Row screening"; ``vampc bench`` replays, step median / p99,
+#: ms, off -> on): the two-link arm's 64 rows at N = 6 0.145 / 0.35 -> 0.170 / 0.48 (the
+#: screening's own work, two products with every row and the working set's copy, about 25 us,
+#: exceeds what ProxSuite saves), the UR5's 196 0.352 / 1.05 -> 0.361 / 0.70, the 6-joint Panda's
+#: 196 0.497 / 1.31 -> 0.429 / 0.96, the 7-joint Panda's 0.935 / 2.89 -> 0.684 / 1.56; at N = 20
+#: (242-837 rows) the medians 0-25 % shorter and the p99 tails 20-50 %.
+AUTO_SCREENING_MIN_ROWS = 128
+
+
+def resolve_row_screening(setting: str, n_rows: int) -> bool:
+    """Whether the hard stage screens its rows (``SQPSettings.row_screening``, ``"auto"`` decided).
+
+    ``"auto"``: from :data:`AUTO_SCREENING_MIN_ROWS` rows on.
+
+    Args:
+        setting: ``"auto"``, ``"on"`` or ``"off"``.
+        n_rows: The rows of the hard stage's QP (ProxSuite's ``n_in``).
+
+    Returns:
+        True to screen (:class:`~vampc.controllers.mpc.qp.ScreenedQPSolver`).
+    """
+    if setting == "auto":
+        return n_rows >= AUTO_SCREENING_MIN_ROWS
+    return setting == "on"
+
+
 @params_dataclass
 class SQPSettings:
     """Settings of :class:`~vampc.controllers.mpc.sqp.SQPSolver` (the ``sqp`` block of the MPC).
@@ -716,6 +758,16 @@ class SQPSettings:
             median at N = 20 (``vampc bench``) on the 7-joint Panda 55.3 -> 6.4 ms, on the
             6-joint one 7.6 -> 3.1 ms, the UR5 1.83 -> 1.83 ms and the two-link arm 0.41 -> 0.49
             ms with shorter p99 tails (docs/performance.md, "QP variables").
+        row_screening: Whether the hard stage hands ProxSuite only the rows that may bind:
+            ``"on"``, ``"off"`` or ``"auto"`` (the default: on from
+            :data:`AUTO_SCREENING_MIN_ROWS` rows). The rows within
+            :data:`~vampc.controllers.mpc.screening.SCREENING_MARGIN` of a bound at the warm
+            start or active in the previous solve; every other row is checked at the solution,
+            and those violated join and the QP is solved again (exact: the same QP solution to
+            ``qp_eps_abs``; :class:`~vampc.controllers.mpc.qp.ScreenedQPSolver`). The UR5's
+            hard QP at N = 20 has 758 rows, none active at the median step; ``vampc bench``
+            step median / p99 there 1.87 / 9.9 -> 1.54 / 5.1 ms (docs/performance.md, "Row
+            screening").
     """
 
     mode: Literal["sqp", "rti"] = "rti"
@@ -730,6 +782,7 @@ class SQPSettings:
     deadline_clock: Literal["thread_cpu", "wall"] = "thread_cpu"
     linearisation: Literal["auto", "pinocchio", "casadi"] = "auto"
     qp_variables: Literal["auto", "acceleration", "velocity"] = "auto"
+    row_screening: Literal["auto", "on", "off"] = "auto"
 
 
 def check_stage(

@@ -62,6 +62,11 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from vampc.controllers.mpc.screening import (
+    SCREENING_MARGIN,
+    SCREENING_ROUNDS,
+    working_set_capacities,
+)
 from vampc.controllers.mpc.variables import VelocityVariables
 from vampc.errors import SolverError
 
@@ -111,6 +116,7 @@ __all__ = [
     "ProxQPSolver",
     "QPProblem",
     "QPResult",
+    "ScreenedQPSolver",
     "SoftQP",
     "SoftQPResult",
 ]
@@ -587,6 +593,173 @@ class ProxQPSolver:
         )
 
 
+class ScreenedQPSolver:
+    """A dense QP solved on the rows that may bind: a working set, checked and grown (exact).
+
+    Most rows of a long-horizon MPC QP are far from their bounds (the UR5 at N = 20: 758 rows,
+    none active at the median step, 122 ever active in 5 s), and ProxSuite's dense work per
+    iteration grows with the rows. :meth:`solve` hands ProxSuite only the working set W: the
+    rows within ``SCREENING_MARGIN`` (:mod:`vampc.controllers.mpc.screening`) of a bound at the
+    starting point (the distance along the unit-norm row, in the units of the variables) and
+    the rows active in the previous solve. At the solution x of the QP on W it checks every
+    other row; those violated by more than ``eps_abs`` join W (with the rows now within the
+    margin at x) and the QP is solved again from x, for up to ``SCREENING_ROUNDS`` rounds, then
+    on every row. The result is the full QP's: x meets every row to ``eps_abs`` and, the rows
+    outside W being inactive at x with zero multipliers, the KKT conditions of the QP on W are
+    those of the full QP. The margin decides only how often a QP is solved again, not the result.
+
+    The QP on W is solved by one of a few ProxSuite objects of fixed sizes, about ``n_in / 2``,
+    ``n_in / 4``, ... (``working_set_capacities``; each allocated at its first use, then
+    warm-started), the smallest that holds W, its unused rows ``-INFINITY <= 0 <= INFINITY``; a W
+    of more than half the rows is solved on every row by :attr:`full` (the unscreened solver).
+
+    Args:
+        full: The solver of every row (its dimensions, settings and clock are the others').
+
+    Attributes:
+        full: The solver of every row.
+        capacities: Row counts of the smaller solvers, largest first.
+        rows_last: Rows ProxSuite was given in the last round of the last solve.
+        rounds_last: Rounds of the last solve (1 when W needed no second solve).
+        n_solves: Number of solves so far (each of one or more rounds).
+    """
+
+    def __init__(self, full: ProxQPSolver) -> None:
+        self.full = full
+        self.n_variables, self.n_in = full.n_variables, full.n_in
+        self._eps_abs = float(full.qp.settings.eps_abs)
+        self.capacities = working_set_capacities(self.n_in)
+        self._buckets: dict[int, tuple[ProxQPSolver, QPProblem]] = {}
+        self._used: dict[int, int] = {}
+        self._active = np.zeros(self.n_in, dtype=bool)
+        self._x_previous = np.zeros(self.n_variables)
+        self._values = np.zeros(self.n_in)
+        self._above = np.zeros(self.n_in)
+        self.rows_last = 0
+        self.rounds_last = 0
+        self.n_solves = 0
+
+    @property
+    def clock(self) -> Callable[[], float]:
+        """The clock of the deadlines (the full solver's)."""
+        return self.full.clock
+
+    def reset(self) -> None:
+        """Drop the warm starts and the previous active set."""
+        self.full.reset()
+        for solver, _ in self._buckets.values():
+            solver.reset()
+        self._active[:] = False
+
+    def _bucket(self, n_rows: int) -> tuple[ProxQPSolver, QPProblem] | None:
+        """The smallest solver that holds ``n_rows`` rows and its problem, or None (the full)."""
+        size = None
+        for capacity in self.capacities:
+            if capacity < n_rows:
+                break
+            size = capacity
+        if size is None:
+            return None
+        bucket = self._buckets.get(size)
+        if bucket is None:
+            full = self.full
+            solver = ProxQPSolver(
+                self.n_variables, size, eps_abs=full.qp.settings.eps_abs,
+                max_iterations=full.max_iterations, warm_start=full.warm_start,
+                clock=full.clock, box=full.box,
+            )  # fmt: skip
+            bucket = self._buckets[size] = (solver, QPProblem.zeros(self.n_variables, size))
+            self._used[size] = 0
+        return bucket
+
+    def _violation(self, problem: QPProblem, x: FloatArray) -> FloatArray:
+        """Each row's violation at x (negative: the distance inside its bounds), a buffer."""
+        values = np.matmul(problem.C, x, out=self._values)
+        above = np.subtract(values, problem.u, out=self._above)
+        return np.maximum(above, np.subtract(problem.l, values, out=values), out=above)
+
+    def solve(
+        self, problem: QPProblem, x0: FloatArray | None = None, *, deadline_s: float | None = None
+    ) -> QPResult:
+        """Solve ``problem`` (every row) on a working set; see the class docstring.
+
+        Args:
+            problem: The data, of the full solver's dimensions (its arrays are read, not kept).
+            x0: Primal starting point, shape (n,), or None for the previous solution.
+            deadline_s: The time by which the solve must end, on :attr:`clock`, s; or None.
+
+        Returns:
+            The result on every row: ``z`` is zero outside the last working set, ``iterations``
+            and ``solve_time_ms`` add up the rounds, ``primal_residual`` covers every row.
+        """
+        self.n_solves += 1
+        x_start = self._x_previous if x0 is None else x0
+        eps = self._eps_abs
+        working = (self._violation(problem, x_start) > -SCREENING_MARGIN) | self._active
+        iterations, elapsed = 0, 0.0  # of the rounds before this one
+        round_ = 0
+        while True:
+            round_ += 1
+            rows = np.flatnonzero(working)
+            bucket = None if round_ > SCREENING_ROUNDS else self._bucket(rows.shape[0])
+            if bucket is None:  # W of more than half the rows, or the rounds are out
+                res = self.full.solve(problem, x_start, deadline_s=deadline_s)
+                self.rows_last, self.rounds_last = self.n_in, round_
+                return self._finish(res, res.z, iterations, elapsed, res.primal_residual)
+            solver, sub = bucket
+            k, size = rows.shape[0], sub.n_in
+            sub.H, sub.g, sub.l_box, sub.u_box = problem.H, problem.g, problem.l_box, problem.u_box
+            np.take(problem.C, rows, axis=0, out=sub.C[:k])
+            np.take(problem.l, rows, out=sub.l[:k])
+            np.take(problem.u, rows, out=sub.u[:k])
+            used = self._used[size]
+            if used > k:  # rows of an earlier, larger W: unused again
+                sub.C[k:used] = 0.0
+                sub.l[k:used] = -INFINITY
+                sub.u[k:used] = INFINITY
+            self._used[size] = k
+            res = solver.solve(sub, x_start, deadline_s=deadline_s)
+            z = np.zeros(self.n_in)
+            z[rows] = res.z[:k]
+            self.rows_last, self.rounds_last = k, round_
+            if res.deadline_hit or not np.isfinite(res.x).all():
+                return self._finish(res, z, iterations, elapsed, math.inf)
+            violation = self._violation(problem, res.x)
+            screened_in = violation > -SCREENING_MARGIN  # before W's own rows are masked
+            violation[working] = -math.inf
+            worst = float(violation.max())  # of the rows outside W
+            if not res.solved:  # out of iterations or infeasible: the caller decides, on every row
+                return self._finish(res, z, iterations, elapsed, max(res.primal_residual, worst))
+            if worst <= eps:
+                return self._finish(res, z, iterations, elapsed, max(res.primal_residual, worst))
+            if deadline_s is not None and self.clock() >= deadline_s:
+                return self._finish(res, z, iterations, elapsed, math.inf, cut=True)
+            iterations += res.iterations
+            elapsed += res.solve_time_ms
+            working |= screened_in
+            x_start = res.x
+
+    def _finish(
+        self,
+        res: QPResult,
+        z: FloatArray,
+        iterations: int,
+        elapsed_ms: float,
+        primal: float,
+        *,
+        cut: bool = False,
+    ) -> QPResult:
+        """The result of the last round on every row (``cut``: the deadline came between two
+        rounds); its active rows seed the next solve."""
+        self._x_previous[:] = res.x
+        np.not_equal(z, 0.0, out=self._active)
+        return QPResult(
+            x=res.x, z=z, status="deadline" if cut else res.status,
+            iterations=iterations + res.iterations, solve_time_ms=elapsed_ms + res.solve_time_ms,
+            deadline_hit=cut or res.deadline_hit, residual=res.residual, primal_residual=primal,
+        )  # fmt: skip
+
+
 @dataclass(frozen=True)
 class SoftQPResult:
     """Outcome of one :meth:`SoftQP.solve`.
@@ -643,6 +816,8 @@ class SoftQP:
         variables: If given, both stages are solved in the velocity changes ``y`` of
             :class:`~vampc.controllers.mpc.variables.VelocityVariables` (``U = T y``): the
             caller still fills the QP in U, and the results are in U. Default None: in U.
+        screening: Solve the hard stage on the rows that may bind (:class:`ScreenedQPSolver`,
+            the same solution to ``eps_abs``); default False: on every row.
 
     Attributes:
         hard: The hard-stage problem data (inspectable): its ``H`` and ``g`` are :attr:`H` and
@@ -651,7 +826,9 @@ class SoftQP:
             the box's rows ``T`` after them; no box on y).
         variables: The change of variables, or None.
         elastic: The elastic-stage problem data (inspectable).
-        hard_solver: ProxSuite solver of the hard stage (allocated once).
+        hard_solver: ProxSuite solver of the hard stage on every row (allocated once).
+        screening: The hard stage's working-set solver (it owns :attr:`hard_solver`), or None.
+        hard_stage: The solver the hard stage calls: :attr:`screening`, or :attr:`hard_solver`.
         elastic_solver: ProxSuite solver of the elastic stage (allocated once).
     """
 
@@ -666,6 +843,7 @@ class SoftQP:
         hard_max_iterations: int = 50,
         clock: Callable[[], float] = DEADLINE_CLOCK,
         variables: VelocityVariables | None = None,
+        screening: bool = False,
     ) -> None:
         self.n_u = int(n_u)
         if variables is not None and variables.n_u != self.n_u:
@@ -743,6 +921,8 @@ class SoftQP:
             clock=clock,
             box=variables is None,  # in y the box is rows; the elastic stage's slacks keep one
         )
+        self.screening = ScreenedQPSolver(self.hard_solver) if screening else None
+        self.hard_stage: ProxQPSolver | ScreenedQPSolver = self.screening or self.hard_solver
         self.elastic_solver = ProxQPSolver(
             n_u + n_s, n_h + 2 * n_s, eps_abs=eps_abs, max_iterations=max_iterations, clock=clock
         )
@@ -753,8 +933,8 @@ class SoftQP:
         self._elastic_time_ratio = (elastic_kkt / hard_kkt) ** 2 if hard_kkt else 1.0
 
     def reset(self) -> None:
-        """Drop both warm starts."""
-        self.hard_solver.reset()
+        """Drop both warm starts (and the screening's active set)."""
+        self.hard_stage.reset()
         self.elastic_solver.reset()
 
     def solve(
@@ -817,7 +997,7 @@ class SoftQP:
         iterations = 0
         elapsed = 0.0
         if not force_elastic:
-            res = self.hard_solver.solve(h, initial, deadline_s=deadline_s)
+            res = self.hard_stage.solve(h, initial, deadline_s=deadline_s)
             iterations += res.iterations
             elapsed += res.solve_time_ms
             if res.deadline_hit:
@@ -839,7 +1019,7 @@ class SoftQP:
                 # L1 solution needs no slack, only more iterations of this QP: again from its
                 # iterate (the Panda at N = 20: 1-24 more outer iterations, 1-5 ms), not the
                 # elastic QP (752 variables, 2 s each, and no slack in its solution).
-                res = self.hard_solver.solve(h, res.x, deadline_s=deadline_s)
+                res = self.hard_stage.solve(h, res.x, deadline_s=deadline_s)
                 iterations += res.iterations
                 elapsed += res.solve_time_ms
                 if res.deadline_hit:

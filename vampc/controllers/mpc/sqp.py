@@ -57,6 +57,7 @@ from vampc.controllers.mpc.problem import (
     MPCStage,
     SQPSettings,
     resolve_qp_variables,
+    resolve_row_screening,
 )
 from vampc.controllers.mpc.qp import DEADLINE_CLOCK, HARD_FEASIBILITY_TOL, SoftQP, SoftQPResult
 from vampc.controllers.mpc.variables import VelocityVariables
@@ -240,6 +241,9 @@ class SQPSolver:
             max_iterations=self.settings.qp_max_iterations,
             clock=clock,
             variables=variables,
+            screening=resolve_row_screening(
+                self.settings.row_screening, self.n_rows + (0 if variables is None else self.n_u)
+            ),
         )
         self.clock = clock
         #: Measured time from the end of the RTI step's QP to the step's return (the solution),
