@@ -57,7 +57,7 @@ controller:
       # q_u: the default 0.001 (the paper's). A heavier acceleration weight is the Hessian floor
       # of long horizons: at N = 20 q_u = 1 makes the MPC step 10x shorter for 0.09 N more
       # overshoot; at this N = 6, 0.1 and 1 give 0.524 N and 0.204 N of overshoot against
-      # 0.113 N (docs/performance.md, "Issue 10, fifth session"; 0.117 N with the row screening).
+      # 0.113 N (docs/performance.md, "Issue 10, fifth session"; 0.114 N with the row screening).
       # The table is known to about 1 mm: a 2 mm landing band (the default 5 mm costs the
       # eye-in-hand approach 1.5 s of creeping along the optical axis, 1 mm ~ 1 px here). On
       # this MuJoCo table (mu = 0.3) the defaults press 0.77 N past F_d + delta_f at the first
@@ -67,7 +67,7 @@ controller:
       # The posture term: the joints the features do not see are pulled to the start posture
       # (posture_q_rad: null). 1000 /rad^2: measured from this start, from (0.52, -0.06, 0.28) m,
       # at 15 N and with 0.1 N of force noise (docs/reproduction.md); 30 holds the self-motion
-      # too weakly: its settled error follows the QP's rounding (-0.61 N, +0.002 N screened).
+      # too weakly: its settled error follows the QP's rounding (-0.61 N, -0.027 N screened).
       q_posture: 1000.0
       sqp: {mode: rti}
 

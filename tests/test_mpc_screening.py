@@ -13,7 +13,7 @@ from vampc.controllers.mpc.problem import (
     SQPSettings,
     resolve_row_screening,
 )
-from vampc.controllers.mpc.qp import INFINITY, ProxQPSolver, QPProblem, ScreenedQPSolver
+from vampc.controllers.mpc.qp import INFINITY, ProxQPSolver, QPProblem, ScreenedQPSolver, SoftQP
 from vampc.controllers.mpc.screening import SCREENING_MARGIN, working_set_capacities
 from vampc.controllers.mpc.sqp import SQPSolver
 from vampc.errors import ConfigError
@@ -49,6 +49,30 @@ def full_solver(n: int, r: int) -> ProxQPSolver:
     return ProxQPSolver(n, r, eps_abs=EPS, max_iterations=1000)
 
 
+def seeded(full: ProxQPSolver) -> ScreenedQPSolver:
+    """A screened solver past its first solve (which takes every row), on a QP of the same
+    size where no row binds: no row active to start the next solve from."""
+    screened = ScreenedQPSolver(full)
+    easy = many_row_qp(99, n=full.n_variables, r=full.n_in, binding=0)
+    first = screened.solve(easy, np.zeros(full.n_variables))
+    assert first.solved and screened.rows_last == full.n_in and full.n_solves == 1
+    assert not np.any(np.abs(first.z) > 0.0)
+    return screened
+
+
+def test_the_first_solve_takes_every_row_and_a_reset_again() -> None:
+    qp = many_row_qp(0)
+    full = full_solver(12, 300)
+    screened = ScreenedQPSolver(full)
+    res = screened.solve(qp, np.zeros(12))
+    assert res.solved and screened.rows_last == 300 and full.n_solves == 1
+    screened.solve(qp, np.zeros(12))
+    assert screened.rows_last < 40 and full.n_solves == 1
+    screened.reset()
+    screened.solve(qp, np.zeros(12))
+    assert screened.rows_last == 300 and full.n_solves == 2
+
+
 def objective(qp: QPProblem, x: np.ndarray) -> float:
     return float(0.5 * x @ qp.H @ x + qp.g @ x)
 
@@ -73,7 +97,7 @@ def reference(qp: QPProblem, z: np.ndarray) -> np.ndarray:
 def test_screened_solve_is_the_full_solve_on_far_fewer_rows(seed: int) -> None:
     qp = many_row_qp(seed)
     full = full_solver(12, 300).solve(qp, np.zeros(12))
-    screened = ScreenedQPSolver(full_solver(12, 300))
+    screened = seeded(full_solver(12, 300))
     res = screened.solve(qp, np.zeros(12))
     assert full.solved and res.solved
     # ProxSuite meets complementarity to about mu_in |z| only (its test is on the primal and
@@ -94,7 +118,7 @@ def test_screened_solve_is_the_full_solve_on_far_fewer_rows(seed: int) -> None:
 
 def test_a_second_solve_starts_from_the_previous_active_rows() -> None:
     qp = many_row_qp(1)
-    screened = ScreenedQPSolver(full_solver(12, 300))
+    screened = seeded(full_solver(12, 300))
     first = screened.solve(qp, np.zeros(12))
     assert screened.rounds_last >= 2
     again = screened.solve(qp, np.zeros(12))  # same start, but W now holds the active rows
@@ -109,7 +133,7 @@ def test_rows_within_the_margin_of_the_start_are_screened_in() -> None:
     near = np.array([3, 77, 150])
     qp.u[near] = qp.C[near] @ start + 0.5 * SCREENING_MARGIN
     qp.l[near] = -INFINITY
-    screened = ScreenedQPSolver(full_solver(12, 300))
+    screened = seeded(full_solver(12, 300))
     screened.solve(qp, start)
     assert screened.rows_last == near.shape[0] and screened.rounds_last == 1
 
@@ -118,9 +142,9 @@ def test_a_working_set_of_more_than_half_the_rows_is_solved_by_the_full_solver()
     qp = many_row_qp(3, r=40, binding=0)
     qp.u[:] = qp.C @ np.zeros(12) + 0.5 * SCREENING_MARGIN  # every row near at the start
     full = full_solver(12, 40)
-    screened = ScreenedQPSolver(full)
+    screened = seeded(full)
     res = screened.solve(qp, np.zeros(12))
-    assert screened.rows_last == 40 and full.n_solves == 1 and res.solved
+    assert screened.rows_last == 40 and full.n_solves == 2 and res.solved
     assert screened.capacities == (20, 10) == working_set_capacities(40)
     assert working_set_capacities(758) == (379, 190, 95, 48, 24, 12)
     assert working_set_capacities(15) == (8,) and working_set_capacities(14) == ()
@@ -128,11 +152,20 @@ def test_a_working_set_of_more_than_half_the_rows_is_solved_by_the_full_solver()
 
 def test_a_past_deadline_returns_the_start_unsolved() -> None:
     qp = many_row_qp(0)
-    screened = ScreenedQPSolver(full_solver(12, 300))
+    screened = seeded(full_solver(12, 300))
     start = np.full(12, 0.01)
     res = screened.solve(qp, start, deadline_s=screened.clock() - 1.0)
     assert res.deadline_hit and res.status == "deadline"
     np.testing.assert_array_equal(res.x, start)
+
+
+def wide_soft_qp(seed: int, penalty: float, variables: bool, screening: bool) -> SoftQP:
+    """``random_soft_qp`` with 200 rows, 90 % of them 100 times wider (far from binding)."""
+    qp = random_soft_qp(seed, 2, 4, 0.1, penalty, variables, screening=screening, rows=200)
+    wide = np.random.default_rng(seed + 100).random(200) < 0.9
+    qp.lower[wide] *= 100.0
+    qp.upper[wide] *= 100.0
+    return qp
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -142,10 +175,13 @@ def test_soft_qp_screened_has_the_unscreened_solution(
     seed: int, penalty: float, variables: bool
 ) -> None:
     # rho 1e-2: the hard stage's multipliers exceed it and the elastic stages relax rows.
-    a = random_soft_qp(seed, 2, 4, 0.1, penalty, variables, rows=40).solve(initial_u=np.zeros(8))
-    qp = random_soft_qp(seed, 2, 4, 0.1, penalty, variables, screening=True, rows=40)
+    a = wide_soft_qp(seed, penalty, variables, screening=False).solve(initial_u=np.zeros(8))
+    qp = wide_soft_qp(seed, penalty, variables, screening=True)
     assert qp.screening is not None and qp.screening.full is qp.hard_solver
-    b = qp.solve(initial_u=np.zeros(8))
+    qp.solve(initial_u=np.zeros(8))  # the first solve takes every row
+    assert qp.screening.rows_last == qp.hard.n_in
+    b = qp.solve(initial_u=np.zeros(8))  # from the first one's active rows
+    assert qp.screening.rows_last < qp.hard.n_in / 2  # screened
     assert b.elastic == a.elastic
     np.testing.assert_allclose(b.u, a.u, atol=1e-6)
     np.testing.assert_allclose(b.row_slack, a.row_slack, atol=1e-6)
@@ -183,12 +219,17 @@ def test_auto_screens_the_long_horizon_only_on_the_two_link_arm(
     assert (solver.qp.screening is not None) == screened
 
 
-def test_an_unsolved_round_reports_the_violation_of_every_row() -> None:
-    # One outer iteration: not solved, on a working set empty at the start (ProxSuite's own
-    # primal residual 0); the result's must cover the rows outside the working set too (the
-    # hard stage takes a feasible out-of-iterations iterate as its result).
+def test_a_round_out_of_iterations_is_solved_on_every_row() -> None:
+    # The working-set QP capped at one outer iteration runs out of them: the same start on
+    # every row (as unscreened), whose result covers every row.
     qp = many_row_qp(0)
-    screened = ScreenedQPSolver(ProxQPSolver(12, 300, eps_abs=EPS, max_iterations=1))
+    screened = seeded(ProxQPSolver(12, 300, eps_abs=EPS, max_iterations=1000))
+    full = screened.full
+    full.max_iterations = 1  # the working-set solvers are made with it: none made yet
     res = screened.solve(qp, np.zeros(12))
-    assert not res.solved and screened.rounds_last == 1 and screened.rows_last == 0
-    assert res.primal_residual == pytest.approx(violation(qp, res.x)) and res.primal_residual > 0.1
+    assert screened.rows_last == 300 and full.n_solves == 2 and screened.rounds_last == 1
+    assert res.z.shape == (300,)
+    assert res.iterations > full.qp.results.info.iter  # the working set's round, then every row
+    full.max_iterations = 1000
+    again = screened.solve(qp, np.zeros(12))
+    assert again.solved and violation(qp, again.x) <= 1e-9

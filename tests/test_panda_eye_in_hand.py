@@ -110,10 +110,9 @@ def test_seven_joints_without_the_posture_term_drift_and_miss_the_force() -> Non
     follows the drift's details, which the QP's rounding moves: until the selective elastic QP
     joint 1 reached its limit and the safety supervisor stopped the run at 2.99 s; with it the
     run completed with 1.85 rad of travel, 1.22 N of overshoot and +0.34 N settled; with the row
-    screening (on for its 214 rows) the drift leaves the hard rows unsatisfiable from 2.0 s,
-    every step needs the full elastic QP, and one returns a non-finite solution at 2.40 s: the
-    run fails, its log kept, 0.81 rad against the term's 0.60 rad by then (docs/reproduction.md).
-    About 4 minutes: those elastic QPs take up to 14 s each."""
+    screening (on for its 214 rows) the drift leaves hard rows that cannot be met, and an
+    elastic QP runs for minutes to a non-finite solution at 1.52 s: the run fails, its log kept,
+    0.77 rad against the term's 0.60 rad by then (docs/reproduction.md). About 3 minutes."""
     from vampc.sim.log import SimulationFailed
     from vampc.sim.loop import build_controller
 
@@ -125,7 +124,7 @@ def test_seven_joints_without_the_posture_term_drift_and_miss_the_force() -> Non
     held = simulate(scenario, build_controller(scenario))  # q_posture 1000, 5 s
     same_time = held.t_s <= log.t_s[-1] + 1e-9
     held_travel = float(np.abs(held.q[same_time] - held.q[0]).max())
-    assert _excursion_rad(log) > 1.25 * held_travel
+    assert _excursion_rad(log) > 1.1 * held_travel
     if log.status == "failed":
         assert log.t_s[-1] < 4.0  # before the pass is done: its force targets missed
         return

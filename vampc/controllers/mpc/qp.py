@@ -604,9 +604,13 @@ class ScreenedQPSolver:
     the rows active in the previous solve. At the solution x of the QP on W it checks every
     other row; those violated by more than ``eps_abs`` join W (with the rows now within the
     margin at x) and the QP is solved again from x, for up to ``SCREENING_ROUNDS`` rounds, then
-    on every row. The result is the full QP's: x meets every row to ``eps_abs`` and, the rows
-    outside W being inactive at x with zero multipliers, the KKT conditions of the QP on W are
-    those of the full QP. The margin decides only how often a QP is solved again, not the result.
+    on every row; a round out of its iterations is solved again on every row from its start.
+    The first solve (after construction or :meth:`reset`) has no active set to start from and
+    takes every row (a cold UR5 at N = 20 from the zero plan: three rounds, 41 ms, against one
+    solve on every row). The result is the full QP's: x meets every row to ``eps_abs`` and, the
+    rows outside W being inactive at x with zero multipliers, the KKT conditions of the QP on W
+    are those of the full QP. The margin decides only how often a QP is solved again, not the
+    result.
 
     The QP on W is solved by one of a few ProxSuite objects of fixed sizes, about ``n_in / 2``,
     ``n_in / 4``, ... (``working_set_capacities``; each allocated at its first use, then
@@ -638,6 +642,7 @@ class ScreenedQPSolver:
         self.rows_last = 0
         self.rounds_last = 0
         self.n_solves = 0
+        self._seeded = False  # an active set from a previous solve (else: every row)
 
     @property
     def clock(self) -> Callable[[], float]:
@@ -650,6 +655,7 @@ class ScreenedQPSolver:
         for solver, _ in self._buckets.values():
             solver.reset()
         self._active[:] = False
+        self._seeded = False
 
     def _bucket(self, n_rows: int) -> tuple[ProxQPSolver, QPProblem] | None:
         """The smallest solver that holds ``n_rows`` rows and its problem, or None (the full)."""
@@ -701,8 +707,12 @@ class ScreenedQPSolver:
         while True:
             round_ += 1
             rows = np.flatnonzero(working)
-            bucket = None if round_ > SCREENING_ROUNDS else self._bucket(rows.shape[0])
-            if bucket is None:  # W of more than half the rows, or the rounds are out
+            bucket = (
+                None
+                if round_ > SCREENING_ROUNDS or not self._seeded
+                else self._bucket(rows.shape[0])
+            )
+            if bucket is None:  # the first solve, W of more than half the rows, rounds out
                 res = self.full.solve(problem, x_start, deadline_s=deadline_s)
                 self.rows_last, self.rounds_last = self.n_in, round_
                 return self._finish(res, res.z, iterations, elapsed, res.primal_residual)
@@ -728,7 +738,19 @@ class ScreenedQPSolver:
             screened_in = violation > -SCREENING_MARGIN  # before W's own rows are masked
             violation[working] = -math.inf
             worst = float(violation.max())  # of the rows outside W
-            if not res.solved:  # out of iterations or infeasible: the caller decides, on every row
+            if res.status == "max_iter_reached" and not (
+                deadline_s is not None and self.clock() >= deadline_s
+            ):
+                # Out of iterations on W (its ProxSuite object keeps the preconditioner of the
+                # working set it was first given): every row from this round's start, as
+                # unscreened (the two-link arm at N_c = 20: a 2 ms hard stage out of its cap on
+                # 78 rows handed over to an 87 ms elastic QP the full hard stage does not need).
+                iterations += res.iterations
+                elapsed += res.solve_time_ms
+                res = self.full.solve(problem, x_start, deadline_s=deadline_s)
+                self.rows_last = self.n_in
+                return self._finish(res, res.z, iterations, elapsed, res.primal_residual)
+            if not res.solved:  # infeasible (so is every row), or cut: the caller decides
                 return self._finish(res, z, iterations, elapsed, max(res.primal_residual, worst))
             if worst <= eps:
                 return self._finish(res, z, iterations, elapsed, max(res.primal_residual, worst))
@@ -753,6 +775,7 @@ class ScreenedQPSolver:
         rounds); its active rows seed the next solve."""
         self._x_previous[:] = res.x
         np.not_equal(z, 0.0, out=self._active)
+        self._seeded = True
         return QPResult(
             x=res.x, z=z, status="deadline" if cut else res.status,
             iterations=iterations + res.iterations, solve_time_ms=elapsed_ms + res.solve_time_ms,
