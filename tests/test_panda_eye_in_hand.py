@@ -111,8 +111,8 @@ def test_seven_joints_without_the_posture_term_drift_and_miss_the_force() -> Non
     joint 1 reached its limit and the safety supervisor stopped the run at 2.99 s; with it the
     run completed with 1.85 rad of travel, 1.22 N of overshoot and +0.34 N settled; with the row
     screening (on for its 214 rows) the drift leaves hard rows that cannot be met, and an
-    elastic QP runs for minutes to a non-finite solution at 1.52 s: the run fails, its log kept,
-    0.77 rad against the term's 0.60 rad by then (docs/reproduction.md). About 3 minutes."""
+    elastic QP runs for minutes to a non-finite solution at 2.00 s: the run fails, its log kept,
+    0.96 rad against the term's 0.60 rad by then (docs/reproduction.md). About 3 minutes."""
     from vampc.sim.log import SimulationFailed
     from vampc.sim.loop import build_controller
 

@@ -766,7 +766,7 @@ class SQPSettings:
             and those violated join and the QP is solved again (exact: the same QP solution to
             ``qp_eps_abs``; :class:`~vampc.controllers.mpc.qp.ScreenedQPSolver`). The UR5's
             hard QP at N = 20 has 758 rows, none active at the median step; ``vampc bench``
-            step median / p99 there 1.87 / 9.9 -> 1.54 / 5.1 ms (docs/performance.md, "Row
+            step median / p99 there 1.83 / 9.26 -> 1.48 / 5.28 ms (docs/performance.md, "Row
             screening").
     """
 
