@@ -670,7 +670,7 @@ class ScreenedQPSolver:
         if bucket is None:
             full = self.full
             solver = ProxQPSolver(
-                self.n_variables, size, eps_abs=full.qp.settings.eps_abs,
+                self.n_variables, size, eps_abs=self._eps_abs,
                 max_iterations=full.max_iterations, warm_start=full.warm_start,
                 clock=full.clock, box=full.box,
             )  # fmt: skip
@@ -700,6 +700,8 @@ class ScreenedQPSolver:
         """
         self.n_solves += 1
         x_start = self._x_previous if x0 is None else x0
+        if not self._seeded:  # the first solve: no active set to start from
+            return self._every_row(problem, x_start, deadline_s, 0, 0.0, 1)
         eps = self._eps_abs
         working = (self._violation(problem, x_start) > -SCREENING_MARGIN) | self._active
         iterations, elapsed = 0, 0.0  # of the rounds before this one
@@ -707,15 +709,9 @@ class ScreenedQPSolver:
         while True:
             round_ += 1
             rows = np.flatnonzero(working)
-            bucket = (
-                None
-                if round_ > SCREENING_ROUNDS or not self._seeded
-                else self._bucket(rows.shape[0])
-            )
-            if bucket is None:  # the first solve, W of more than half the rows, rounds out
-                res = self.full.solve(problem, x_start, deadline_s=deadline_s)
-                self.rows_last, self.rounds_last = self.n_in, round_
-                return self._finish(res, res.z, iterations, elapsed, res.primal_residual)
+            bucket = None if round_ > SCREENING_ROUNDS else self._bucket(rows.shape[0])
+            if bucket is None:  # W of more than half the rows, or the rounds are out
+                return self._every_row(problem, x_start, deadline_s, iterations, elapsed, round_)
             solver, sub = bucket
             k, size = rows.shape[0], sub.n_in
             sub.H, sub.g, sub.l_box, sub.u_box = problem.H, problem.g, problem.l_box, problem.u_box
@@ -734,10 +730,6 @@ class ScreenedQPSolver:
             self.rows_last, self.rounds_last = k, round_
             if res.deadline_hit or not np.isfinite(res.x).all():
                 return self._finish(res, z, iterations, elapsed, math.inf)
-            violation = self._violation(problem, res.x)
-            screened_in = violation > -SCREENING_MARGIN  # before W's own rows are masked
-            violation[working] = -math.inf
-            worst = float(violation.max())  # of the rows outside W
             if res.status == "max_iter_reached" and not (
                 deadline_s is not None and self.clock() >= deadline_s
             ):
@@ -745,14 +737,17 @@ class ScreenedQPSolver:
                 # working set it was first given): every row from this round's start, as
                 # unscreened (the two-link arm at N_c = 20: a 2 ms hard stage out of its cap on
                 # 78 rows handed over to an 87 ms elastic QP the full hard stage does not need).
-                iterations += res.iterations
-                elapsed += res.solve_time_ms
-                res = self.full.solve(problem, x_start, deadline_s=deadline_s)
-                self.rows_last = self.n_in
-                return self._finish(res, res.z, iterations, elapsed, res.primal_residual)
-            if not res.solved:  # infeasible (so is every row), or cut: the caller decides
-                return self._finish(res, z, iterations, elapsed, max(res.primal_residual, worst))
-            if worst <= eps:
+                return self._every_row(
+                    problem, x_start, deadline_s, iterations + res.iterations,
+                    elapsed + res.solve_time_ms, round_,
+                )  # fmt: skip
+            violation = self._violation(problem, res.x)
+            screened_in = violation > -SCREENING_MARGIN  # before W's own rows are masked
+            violation[working] = -math.inf
+            worst = float(violation.max())  # of the rows outside W
+            if not res.solved or worst <= eps:
+                # Solved on every row; or infeasible (so is every row), or out of iterations
+                # past the deadline: the caller decides, on every row's residual.
                 return self._finish(res, z, iterations, elapsed, max(res.primal_residual, worst))
             if deadline_s is not None and self.clock() >= deadline_s:
                 return self._finish(res, z, iterations, elapsed, math.inf, cut=True)
@@ -760,6 +755,21 @@ class ScreenedQPSolver:
             elapsed += res.solve_time_ms
             working |= screened_in
             x_start = res.x
+
+    def _every_row(
+        self,
+        problem: QPProblem,
+        x_start: FloatArray,
+        deadline_s: float | None,
+        iterations: int,
+        elapsed_ms: float,
+        round_: int,
+    ) -> QPResult:
+        """Round ``round_`` on every row (:attr:`full`), after ``iterations`` and ``elapsed_ms``
+        of the rounds before it."""
+        res = self.full.solve(problem, x_start, deadline_s=deadline_s)
+        self.rows_last, self.rounds_last = self.n_in, round_
+        return self._finish(res, res.z, iterations, elapsed_ms, res.primal_residual)
 
     def _finish(
         self,
